@@ -173,6 +173,8 @@ class Sample:
         has_labels: False for unlabelled data (KITTI testing): ``boxes`` is then empty by necessity.
         dropped: how many points each stage removed so far, by reason ("nonfinite", "outside_image",
             "trim", "crop", ...), so that nothing is dropped without being counted.
+        dropped_boxes: how many boxes (and dontcare regions) each stage removed or turned into
+            ``IGNORE``, by reason ("crop_removed", "crop_ignored", "crop_dontcare", ...).
         info: provenance.
     """
 
@@ -186,6 +188,7 @@ class Sample:
     has_labels: bool
     info: FrameInfo
     dropped: Mapping[str, int] = field(default_factory=dict)
+    dropped_boxes: Mapping[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         p = self.points.shape[0]
