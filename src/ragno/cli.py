@@ -1,0 +1,102 @@
+"""The ``ragno`` console script: each subcommand is a Hydra app over the packaged configs.
+
+    ragno data inspect data=kitti data.root=PATH [index=3] [out=DIR]
+    ragno bench preprocess root=PATH
+
+Everything after the subcommand goes to Hydra unchanged (overrides, ``--help``, ``--cfg job``,
+``-m``, ``hydra.run.dir=...``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+CONFIG_PATH = "pkg://ragno.conf"
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its words, its primary config and the task function (``module:function``)."""
+
+    words: tuple[str, ...]
+    config: str
+    task: str
+    help: str
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command(("data", "inspect"), "inspect", "ragno.tasks.data_inspect:run",
+            "per-frame points, layers, voxels and objects of a split; PNG pictures with out=DIR"),
+    Command(("bench", "preprocess"), "bench_preprocess", "ragno.bench.preprocess:run_from_config",
+            "voxelisation speed on real KITTI scans, against spconv's PointToVoxel"),
+)
+
+
+def usage() -> str:
+    lines = [
+        "usage: ragno <command> [overrides ...] [--help] [--cfg job] [-m]",
+        "",
+        "R-AGNO-RPN LiDAR-camera region proposals. Commands:",
+    ]
+    width = max(len(" ".join(c.words)) for c in COMMANDS)
+    for c in COMMANDS:
+        lines.append(f"  {' '.join(c.words):<{width}}  {c.help}")
+    lines += [
+        "",
+        "Each command takes Hydra overrides (key=value, group=choice); `ragno <command> --help`",
+        "lists its config groups and options.",
+    ]
+    return "\n".join(lines)
+
+
+def _load(task: str) -> Callable:
+    module, _, fn = task.partition(":")
+    return getattr(importlib.import_module(module), fn)
+
+
+def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> int:
+    """Run ``task(cfg)`` as a Hydra app with ``args`` as its command line."""
+    import hydra
+    from omegaconf import DictConfig
+
+    from ragno.data.errors import DataError
+
+    status = {"rc": 0}
+
+    @hydra.main(config_path=CONFIG_PATH, config_name=config, version_base="1.3")
+    def app(cfg: DictConfig) -> None:
+        try:
+            task(cfg)
+        except DataError as e:
+            # Bad input stops at the boundary with its own message, not a stack trace.
+            print(f"error: {e}", file=sys.stderr)
+            status["rc"] = 2
+
+    saved = sys.argv
+    sys.argv = [prog, *args]
+    try:
+        app()
+    finally:
+        sys.argv = saved
+    return status["rc"]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    for cmd in COMMANDS:
+        n = len(cmd.words)
+        if tuple(args[:n]) == cmd.words:
+            return run_hydra(cmd.config, _load(cmd.task), args[n:], "ragno " + " ".join(cmd.words))
+    print(f"ragno: unknown command {' '.join(args[:2])!r}\n", file=sys.stderr)
+    print(usage(), file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""ragno's Hydra configs, shipped inside the package (``pkg://ragno.conf``)."""

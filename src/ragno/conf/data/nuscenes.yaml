@@ -1,0 +1,26 @@
+# nuScenes (v1.0-mini / v1.0-trainval layout): ROOT/<version>/*.json, ROOT/samples/{LIDAR_TOP,CAM_*}.
+# One sample per (keyframe, camera), in a frame whose x axis is the camera's viewing direction.
+name: nuscenes
+root: ???              # data.root=/path/to/nuscenes (required)
+version: v1.0-mini
+num_layers: 32         # HDL-32E
+cameras: [CAM_FRONT, CAM_FRONT_LEFT, CAM_FRONT_RIGHT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]
+day_only: true         # scenes whose description mentions "night" are left out
+classes: [Car, Pedestrian, Cyclist]
+# scene names per split; null = every scene of the version
+splits: {train: null, val: null, test: null}
+split_arg: scenes
+reader:
+  _target_: ragno.data.nuscenes.NuScenesReader
+  _partial_: true
+  root: ${..root}
+  version: ${..version}
+  cameras: ${..cameras}
+  day_only: ${..day_only}
+  classes: ${..classes}
+loader:
+  batch_size: 4
+  val_batch_size: 1
+  num_workers: 2
+  pin_memory: true
+  persistent_workers: false

@@ -1,0 +1,97 @@
+"""Build the data pipeline from a composed config (groups ``data``, ``trim``, ``augment``, ``voxel``)."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from ragno.data.fov import FovFilter
+from ragno.data.datamodule import RagnoDataModule
+from ragno.data.grid import BEVGrid
+from ragno.data.pipeline import PipelineDataset, Reader, Stage
+from ragno.data.targets import TargetBuilder
+from ragno.data.voxelize import Voxelizer
+
+
+def grid_from_config(cfg: DictConfig) -> BEVGrid:
+    """The BEV grid of the ``voxel`` config node."""
+    v = cfg.voxel
+    return BEVGrid(tuple(v.x_range), tuple(v.y_range), float(v.cell), int(v.out_stride))
+
+
+def reader_factory(cfg: DictConfig, split: str):
+    """A zero-argument factory of the reader of ``split`` ("train", "val", "test"), or None."""
+    data = cfg.data
+    if split not in data.splits:
+        raise ValueError(f"data.splits has no '{split}' entry (has: {list(data.splits)})")
+    reader = instantiate(data.reader)
+    return functools.partial(reader, **{data.split_arg: data.splits[split]})
+
+
+def build_reader(cfg: DictConfig, split: str) -> Reader:
+    """The reader of ``split``."""
+    return reader_factory(cfg, split)()
+
+
+def _maybe(cfg: DictConfig, key: str) -> Any:
+    node = OmegaConf.select(cfg, key)
+    return instantiate(node) if node is not None else None
+
+
+def train_stages(cfg: DictConfig) -> list[Stage]:
+    """Field of view, training trim, augmentation (those configured)."""
+    stages: list[Stage] = [FovFilter()]
+    for key in ("trim", "augment"):
+        stage = _maybe(cfg, key)
+        if stage is not None:
+            stages.append(stage)
+    return stages
+
+
+def eval_stages(cfg: DictConfig, eval_trim: Stage | None = None) -> list[Stage]:
+    """Field of view, then the test-time trim (``EvenLayers``) if given."""
+    return [FovFilter()] + ([eval_trim] if eval_trim is not None else [])
+
+
+def build_voxelizer(cfg: DictConfig) -> Voxelizer:
+    return instantiate(cfg.voxel)
+
+
+def build_targets(cfg: DictConfig) -> TargetBuilder:
+    return TargetBuilder(grid_from_config(cfg), num_classes=len(cfg.data.classes))
+
+
+def build_dataset(cfg: DictConfig, split: str, train: bool = False, eval_trim: Stage | None = None) -> PipelineDataset:
+    """One processed split, outside Lightning (inspection, benchmarks, tests)."""
+    return PipelineDataset(
+        build_reader(cfg, split),
+        train_stages(cfg) if train else eval_stages(cfg, eval_trim),
+        build_voxelizer(cfg),
+        build_targets(cfg),
+        seed=int(cfg.get("seed", 0)),
+        train=train,
+    )
+
+
+def build_datamodule(cfg: DictConfig, eval_trim: Stage | None = None) -> RagnoDataModule:
+    """The LightningDataModule of a composed config."""
+    data = cfg.data
+    lo = data.loader
+    return RagnoDataModule(
+        train_reader=reader_factory(cfg, "train") if "train" in data.splits else None,
+        val_reader=reader_factory(cfg, "val") if "val" in data.splits else None,
+        test_reader=reader_factory(cfg, "test") if "test" in data.splits else None,
+        train_stages=train_stages(cfg),
+        eval_stages=eval_stages(cfg, eval_trim),
+        voxelize=build_voxelizer(cfg),
+        targets=build_targets(cfg),
+        batch_size=int(lo.batch_size),
+        val_batch_size=int(lo.val_batch_size),
+        num_workers=int(lo.num_workers),
+        pin_memory=bool(lo.pin_memory),
+        persistent_workers=bool(lo.persistent_workers),
+        seed=int(cfg.get("seed", 0)),
+    )
