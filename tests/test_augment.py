@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from factories import kitti_like_projection, make_sample
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -26,6 +25,8 @@ from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
 from ragno.geometry import in_image, project
 from ragno.structures import IGNORE, Boxes, FrameInfo, Sample
+
+from factories import kitti_like_projection, make_sample
 
 CONF = Path(ragno.__file__).parent / "conf" / "augment"
 

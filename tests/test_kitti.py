@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from test_layers import expected_rows, synthetic_scan
 
 from ragno.data.errors import DataError
 from ragno.data.kitti import (
@@ -24,7 +25,6 @@ from ragno.data.kitti import (
 )
 from ragno.geometry import box_corners, points_in_boxes, project
 from ragno.structures import IGNORE
-from test_layers import expected_rows, synthetic_scan
 
 # A hand-made calibration: R0_rect = I, Tr_velo_to_cam = the axis permutation (cam x = -lidar y,
 # cam y = -lidar z, cam z = lidar x) plus a translation t, simple pinhole P2 / P3.

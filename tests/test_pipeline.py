@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 
-from factories import FakeReader, make_sample
 from ragno.data.collate import collate
 from ragno.data.datamodule import RagnoDataModule
 from ragno.data.fov import FovFilter
@@ -14,6 +13,8 @@ from ragno.data.targets import TargetBuilder
 from ragno.data.voxelize import Voxelizer
 from ragno.geometry import in_image, project
 from ragno.structures import Batch
+
+from factories import FakeReader, make_sample
 
 GRID = BEVGrid(cell=0.25, out_stride=2)
 

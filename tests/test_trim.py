@@ -9,7 +9,6 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from factories import make_sample
 from ragno.data.errors import DataError
 from ragno.data.trim import (
     EvenLayers,
@@ -21,6 +20,8 @@ from ragno.data.trim import (
     frame_seed,
     keep_even_layers,
 )
+
+from factories import make_sample
 
 
 def gen(seed: int) -> torch.Generator:

@@ -57,6 +57,23 @@ def _load(task: str) -> Callable:
     return getattr(importlib.import_module(module), fn)
 
 
+def missing_options(cfg, prefix: str = "") -> list[str]:
+    """Dotted keys whose value is the mandatory marker ``???`` (interpolations are not resolved)."""
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    out = []
+    keys = range(len(cfg)) if isinstance(cfg, ListConfig) else cfg.keys()
+    for key in keys:
+        name = f"{prefix}{key}"
+        if OmegaConf.is_missing(cfg, key):
+            out.append(name)
+            continue
+        child = cfg._get_node(key)
+        if isinstance(child, (DictConfig, ListConfig)) and not OmegaConf.is_interpolation(cfg, key):
+            out += missing_options(child, name + ".")
+    return out
+
+
 def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> int:
     """Run ``task(cfg)`` as a Hydra app with ``args`` as its command line."""
     import hydra
@@ -68,6 +85,12 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
 
     @hydra.main(config_path=CONFIG_PATH, config_name=config, version_base="1.3")
     def app(cfg: DictConfig) -> None:
+        missing = missing_options(cfg)
+        if missing:
+            given = " ".join(f"{k}=..." for k in missing)
+            print(f"error: {prog}: required option(s) not set: {', '.join(missing)} (add {given})", file=sys.stderr)
+            status["rc"] = 2
+            return
         try:
             task(cfg)
         except DataError as e:

@@ -2,6 +2,7 @@
 # ragno's voxeliser (NDT features + main points) against spconv's CPU PointToVoxel.
 defaults:
   - override hydra/job_logging: stdout
+  - override hydra/help: ragno
   - _self_
 
 root: ???           # a KITTI root with training/velodyne/*.bin

@@ -4,6 +4,7 @@ defaults:
   - data: kitti
   - voxel: paper
   - override hydra/job_logging: stdout
+  - override hydra/help: ragno
   - _self_
 
 split: train        # train | val | test (the data.splits entry)

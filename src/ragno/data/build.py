@@ -8,8 +8,8 @@ from typing import Any
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.data.fov import FovFilter
 from ragno.data.datamodule import RagnoDataModule
+from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
 from ragno.data.targets import TargetBuilder

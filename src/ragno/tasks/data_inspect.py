@@ -11,7 +11,13 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
-from ragno.data.build import build_reader, build_voxelizer, eval_stages, grid_from_config
+from ragno.data.build import (
+    build_reader,
+    build_voxelizer,
+    eval_stages,
+    grid_from_config,
+)
+from ragno.data.errors import DataError
 from ragno.data.pipeline import sample_generator
 from ragno.data.trim import EvenLayers
 from ragno.structures import IGNORE
@@ -25,6 +31,7 @@ class FrameReport:
     image_hw: tuple[int, int]
     points: int
     layers: int
+    sensor_layers: int
     points_in_view: int
     voxels: int
     objects: dict[str, int]
@@ -40,7 +47,7 @@ def select_indices(index, n: int) -> list[int]:
     idx = list(index) if isinstance(index, (list, tuple, ListConfig)) else [index]
     for i in idx:
         if not isinstance(i, int) or not 0 <= i < n:
-            raise ValueError(f"index={i!r} is out of range: the split has {n} frames (0..{n - 1})")
+            raise DataError(f"index={i!r} is out of range: the split has {n} frames (0..{n - 1})")
     return idx
 
 
@@ -71,6 +78,7 @@ def inspect_frames(cfg: DictConfig) -> list[FrameReport]:
                 image_hw=raw.image_hw,
                 points=int(raw.points.shape[0]),
                 layers=int(torch.unique(raw.layer).numel()),
+                sensor_layers=raw.num_layers,
                 points_in_view=int(s.points.shape[0]),
                 voxels=len(vox),
                 objects={c: int((lab == k).sum()) for k, c in enumerate(classes)},
@@ -92,7 +100,7 @@ def report_table(reports: list[FrameReport], classes: tuple[str, ...], title: st
     for r in reports:
         dropped = ", ".join(f"{k} {v}" for k, v in r.dropped.items() if v) or "-"
         table.add_row(
-            r.frame_id, f"{r.image_hw[1]}x{r.image_hw[0]}", str(r.points), str(r.layers), str(r.points_in_view),
+            r.frame_id, f"{r.image_hw[1]}x{r.image_hw[0]}", str(r.points), f"{r.layers}/{r.sensor_layers}", str(r.points_in_view),
             str(r.voxels), *(str(r.objects[c]) for c in classes), str(r.ignore), str(r.dontcare), dropped,
         )
     if len(reports) > 1:
