@@ -7,10 +7,10 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, ListConfig
-from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
+from ragno.console import wide_console
 from ragno.data.build import (
     build_reader,
     build_voxelizer,
@@ -117,9 +117,7 @@ def run(cfg: DictConfig) -> list[FrameReport]:
     """Entry point of ``ragno data inspect``."""
     reports = inspect_frames(cfg)
     classes = tuple(cfg.data.classes)
-    console = Console()
-    if not console.is_terminal:  # piped or captured: do not squeeze the table into 80 columns
-        console = Console(width=200)
+    console = wide_console()
     console.print(report_table(reports, classes, f"{cfg.data.name} {cfg.split}: {cfg.data.root}"))
     if cfg.get("out"):
         console.print(f"pictures: {Path(cfg.out).resolve()}/<frame>.png")

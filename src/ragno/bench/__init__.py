@@ -1,0 +1,1 @@
+"""Benchmarks: ``ragno bench preprocess`` (voxelisation speed on real KITTI scans)."""
