@@ -1,0 +1,91 @@
+"""FPN core and head: the paper's layer shapes, any input size, the head's merge."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ragno.models.fpn import BasicBlock, FPNCore, FPNHead
+
+
+def test_paper_shapes_on_256_image() -> None:
+    core = FPNCore(3, 64).eval()
+    x = torch.rand(1, 3, 256, 256)
+    with torch.no_grad():
+        r1, r2, r3, r4 = core.stages(x)
+        out16, out8, out4 = core(x)
+    assert r1.shape == (1, 64, 64, 64)
+    assert r2.shape == (1, 128, 32, 32)
+    assert r3.shape == (1, 256, 16, 16)
+    assert r4.shape == (1, 512, 8, 8)
+    assert out16.shape == (1, 256, 16, 16)
+    assert out8.shape == (1, 128, 32, 32)
+    assert out4.shape == (1, 64, 64, 64)
+    base_conv = core.base[0]
+    assert (base_conv.in_channels, base_conv.out_channels, base_conv.kernel_size, base_conv.stride, base_conv.padding) == (
+        3,
+        64,
+        (7, 7),
+        (2, 2),
+        (3, 3),
+    )
+    pool = core.base[3]
+    assert (pool.kernel_size, pool.stride, pool.padding) == (3, 2, 1)
+    laterals = [(m.in_channels, m.out_channels, m.kernel_size) for m in (core.lateral16, core.lateral8, core.lateral4)]
+    assert laterals == [(768, 256, (1, 1)), (384, 128, (1, 1)), (192, 64, (1, 1))]
+    assert core.out_channels == (256, 128, 64)
+
+
+def test_bev_core_base_and_resnet18_blocks() -> None:
+    core = FPNCore(64, 64)
+    assert core.base[0].weight.shape == (64, 64, 7, 7)
+    for stage in (core.res1, core.res2, core.res3, core.res4):
+        assert len(stage) == 2 and all(isinstance(b, BasicBlock) for b in stage)
+    assert core.res1[0].downsample is None
+    assert core.res2[0].downsample is not None and core.res2[0].conv1.stride == (2, 2)
+    assert core.res2[1].downsample is None
+
+
+@pytest.mark.parametrize("hw", [(64, 64), (75, 100), (48, 48), (33, 47)])
+def test_any_size_width_16(hw: tuple[int, int]) -> None:
+    core = FPNCore(3, 16)
+    h, w = hw
+    out16, out8, out4 = core(torch.rand(2, 3, h, w))
+    for _ in range(2):  # Base: conv stride 2 and max pool stride 2 round up
+        h, w = math.ceil(h / 2), math.ceil(w / 2)
+    assert out4.shape == (2, 16, h, w)
+    assert out8.shape == (2, 32, math.ceil(h / 2), math.ceil(w / 2))
+    assert out16.shape == (2, 64, math.ceil(h / 4), math.ceil(w / 4))
+
+
+def test_head_layers_and_output_size() -> None:
+    head = FPNHead((256, 128, 64), 3, hidden=64, merge="max")
+    shapes = [(b[0].weight.shape, b[2].weight.shape) for b in head.branches]
+    assert shapes == [((64, 256, 3, 3), (3, 64, 1, 1)), ((64, 128, 3, 3), (3, 64, 1, 1)), ((64, 64, 3, 3), (3, 64, 1, 1))]
+    pyramid = [torch.rand(2, 256, 4, 5), torch.rand(2, 128, 8, 10), torch.rand(2, 64, 16, 20)]
+    assert head(pyramid).shape == (2, 3, 16, 20)
+
+
+@pytest.mark.parametrize("merge", ["max", "softmax"])
+def test_head_merges_scales(merge: str) -> None:
+    # zero weights: each scale outputs its final bias (1, 2, 3), so the head outputs merge(1, 2, 3)
+    head = FPNHead((8, 4, 2), 1, hidden=4, merge=merge)
+    with torch.no_grad():
+        for value, branch in zip((1.0, 2.0, 3.0), head.branches):
+            for p in branch.parameters():
+                p.zero_()
+            branch[2].bias.fill_(value)
+    out = head([torch.rand(1, 8, 2, 2), torch.rand(1, 4, 4, 4), torch.rand(1, 2, 8, 8)])
+    e = [math.exp(v) for v in (1, 2, 3)]
+    expected = 3.0 if merge == "max" else sum(w * v for w, v in zip(e, (1, 2, 3))) / sum(e)
+    torch.testing.assert_close(out, torch.full((1, 1, 8, 8), expected))
+
+
+def test_head_prior_bias_and_wrong_scale_count() -> None:
+    head = FPNHead((8, 4, 2), 3, hidden=4, prior_bias=-4.0)
+    assert all(torch.all(b[2].bias == -4.0) for b in head.branches)
+    assert all(b[2].weight.std() < 0.05 for b in head.branches)
+    with pytest.raises(ValueError, match="expects 3 maps"):
+        head([torch.rand(1, 8, 2, 2)])

@@ -1,0 +1,38 @@
+"""Classification and regression heads."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ragno.models.heads import ClassificationHead, RegressionHead, prior_bias
+
+
+def _pyramid() -> list[torch.Tensor]:
+    return [torch.rand(2, 64, 4, 4), torch.rand(2, 32, 8, 8), torch.rand(2, 16, 16, 16)]
+
+
+def test_prior_bias_value() -> None:
+    assert prior_bias(0.01) == pytest.approx(-math.log(99.0))
+    assert prior_bias(0.01) == pytest.approx(-4.59512, abs=1e-5)
+    with pytest.raises(ValueError):
+        prior_bias(1.0)
+
+
+@pytest.mark.parametrize("merge", ["max", "softmax"])
+def test_classification_starts_at_low_prior(merge: str) -> None:
+    head = ClassificationHead((64, 32, 16), num_classes=3, hidden=16, merge=merge)
+    logits = head(_pyramid())
+    assert logits.shape == (2, 3, 16, 16)
+    for branch in head.branches:
+        assert torch.all(branch[-1].bias == prior_bias(0.01))
+    p = torch.sigmoid(logits)
+    assert 0.005 < p.min() and p.max() < 0.02
+
+
+def test_regression_head() -> None:
+    head = RegressionHead((64, 32, 16), hidden=16, merge="softmax")
+    assert head(_pyramid()).shape == (2, 3, 16, 16)
+    assert head.out_channels == 3
