@@ -1,0 +1,112 @@
+"""The LightningModule: a region proposal network trained with its loss, validated with BEV AP.
+
+The network always returns raw predictions (``RPNOutput``); this module calls the loss in training
+and ``decode`` + the metric in validation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import lightning as L
+import torch
+from torch import nn
+
+from ragno.data.grid import BEVGrid
+from ragno.models.decode import Proposals, decode
+from ragno.models.losses import RPNLoss
+from ragno.structures import CLASSES, Batch
+
+
+class RPNModule(L.LightningModule):
+    """Training and validation of a region proposal network.
+
+    Args:
+        model: ``Batch -> RPNOutput`` (``RAGNORPN`` or a plugin's network).
+        grid: the BEV grid the targets and proposals live on.
+        loss: the training loss (default ``RPNLoss()``).
+        metric: a factory of the validation metric (a torchmetrics ``Metric`` with
+            ``update(proposals, boxes, dontcare, lidar_to_image)`` and ``compute() -> dict`` of
+            per-class AP and "mAP"); ``None`` validates the loss only.
+        classes: class names, in heatmap channel order.
+        top_k: proposals per sample (the paper: 20 KITTI, 40 nuScenes).
+        lr: the one-cycle schedule's maximum learning rate (the paper: 1e-3).
+        weight_decay: Adam's weight decay.
+        one_cycle: use the one-cycle schedule (else a constant learning rate).
+        pct_start: fraction of the steps spent warming up.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        grid: BEVGrid,
+        loss: nn.Module | None = None,
+        metric: Callable[[], Any] | None = None,
+        classes: Sequence[str] = CLASSES,
+        top_k: int = 20,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        one_cycle: bool = True,
+        pct_start: float = 0.3,
+    ) -> None:
+        super().__init__()
+        self.model = model
+        self.grid = grid
+        self.loss = loss if loss is not None else RPNLoss()
+        self.val_metric = metric() if metric is not None else None
+        self.classes = tuple(classes)
+        self.top_k = int(top_k)
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.one_cycle = bool(one_cycle)
+        self.pct_start = float(pct_start)
+
+    def forward(self, batch: Batch):
+        return self.model(batch)
+
+    def transfer_batch_to_device(self, batch: Batch, device: torch.device, dataloader_idx: int) -> Batch:
+        return batch.to(device, non_blocking=True)
+
+    def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
+        out = self.model(batch)
+        loss = self.loss(out, batch)
+        self.log_dict(
+            {"train/loss": loss.total, "train/cls": loss.cls, "train/reg": loss.reg},
+            batch_size=batch.size,
+            prog_bar=False,
+        )
+        self.log("loss", loss.total, batch_size=batch.size, prog_bar=True, logger=False)
+        return loss.total
+
+    def proposals(self, batch: Batch) -> list[Proposals]:
+        """Decoded proposals of ``batch`` (no gradient)."""
+        out = self.model(batch)
+        return decode(out.heatmap, out.regression, self.grid, top_k=self.top_k)
+
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        out = self.model(batch)
+        if batch.heatmap is not None:
+            loss = self.loss(out, batch)
+            self.log("val/loss", loss.total, batch_size=batch.size, sync_dist=True)
+        if self.val_metric is not None:
+            props = decode(out.heatmap, out.regression, self.grid, top_k=self.top_k)
+            self.val_metric.update(props, batch.boxes, batch.dontcare, batch.lidar_to_image)
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_metric is None:
+            return
+        result = self.val_metric.compute()
+        self.val_metric.reset()
+        logged = {f"val/AP_{k}" if k != "mAP" else "val/mAP": torch.as_tensor(v, dtype=torch.float32) for k, v in result.items()}
+        # NaN (a class without ground truth) would poison checkpoint selection: log 0 for mAP then.
+        logged["val/mAP"] = torch.nan_to_num(logged["val/mAP"], nan=0.0)
+        self.log_dict(logged, prog_bar=False, sync_dist=False)  # already synced by the metric
+        self.log("mAP", logged["val/mAP"], prog_bar=True, logger=False)
+
+    def configure_optimizers(self):
+        opt = torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        if not self.one_cycle:
+            return opt
+        total = int(self.trainer.estimated_stepping_batches)
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.lr, total_steps=max(total, 1), pct_start=self.pct_start)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

@@ -1,0 +1,58 @@
+"""The LightningModule on hand-made samples: it trains (loss falls) and validates."""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+
+from factories import FakeReader
+from ragno.data.datamodule import RagnoDataModule
+from ragno.data.fov import FovFilter
+from ragno.data.grid import BEVGrid
+from ragno.data.targets import TargetBuilder
+from ragno.data.voxelize import Voxelizer
+from ragno.models.rpn import build_rpn
+from ragno.module import RPNModule
+
+GRID = BEVGrid(cell=0.5, out_stride=4)  # 100 x 100 input cells, 25 x 25 output
+
+
+def _datamodule(n: int = 4) -> RagnoDataModule:
+    reader = FakeReader(n)
+    return RagnoDataModule(
+        train_reader=lambda: reader,
+        val_reader=lambda: reader,
+        train_stages=[FovFilter()],
+        eval_stages=[FovFilter()],
+        voxelize=Voxelizer(x_range=GRID.x_range, y_range=GRID.y_range, cell=GRID.cell, out_stride=GRID.out_stride),
+        targets=TargetBuilder(GRID, num_classes=3),
+        batch_size=2,
+    )
+
+
+def test_module_overfits_a_few_samples():
+    L.seed_everything(0)
+    model = build_rpn("none", "ndt", "none", merge="softmax", width=16, grid=GRID)
+    module = RPNModule(model, GRID, lr=3e-3, one_cycle=False)
+    dm = _datamodule()
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    with torch.no_grad():
+        before = float(module.loss(module.model(batch), batch).total)
+    trainer = L.Trainer(max_steps=80, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, limit_val_batches=0, accelerator="cpu")
+    trainer.fit(module, datamodule=dm)
+    module.eval()
+    with torch.no_grad():
+        after = float(module.loss(module.model(batch), batch).total)
+    assert after < 0.5 * before, (before, after)
+
+
+def test_module_validation_logs_loss_and_uses_one_cycle():
+    model = build_rpn("resnet18_fpn", "ndt", "concat", merge="max", width=16, grid=GRID)
+    module = RPNModule(model, GRID)
+    trainer = L.Trainer(fast_dev_run=True, logger=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu")
+    trainer.fit(module, datamodule=_datamodule())
+    assert "val/loss" in trainer.callback_metrics
+    sched = trainer.lr_scheduler_configs[0].scheduler
+    assert isinstance(sched, torch.optim.lr_scheduler.OneCycleLR)
