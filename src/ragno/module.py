@@ -26,8 +26,8 @@ class RPNModule(L.LightningModule):
         grid: the BEV grid the targets and proposals live on.
         loss: the training loss (default ``RPNLoss()``).
         metric: a factory of the validation metric (a torchmetrics ``Metric`` with
-            ``update(proposals, boxes, dontcare, lidar_to_image)`` and ``compute() -> dict`` of
-            per-class AP and "mAP"); ``None`` validates the loss only.
+            ``update(proposals, boxes, dontcare, lidar_to_image)`` and ``compute() -> dict`` with
+            "AP/<class>" and "mAP"), synced across ranks by torchmetrics; ``None`` validates the loss only.
         classes: class names, in heatmap channel order.
         top_k: proposals per sample (the paper: 20 KITTI, 40 nuScenes).
         lr: the one-cycle schedule's maximum learning rate (the paper: 1e-3).
@@ -97,7 +97,8 @@ class RPNModule(L.LightningModule):
             return
         result = self.val_metric.compute()
         self.val_metric.reset()
-        logged = {f"val/AP_{k}" if k != "mAP" else "val/mAP": torch.as_tensor(v, dtype=torch.float32) for k, v in result.items()}
+        # {"AP/Car": ..., "mAP": ...} -> "val/AP/Car", "val/mAP".
+        logged = {f"val/{k}": torch.as_tensor(v, dtype=torch.float32) for k, v in result.items()}
         # NaN (a class without ground truth) would poison checkpoint selection: log 0 for mAP then.
         logged["val/mAP"] = torch.nan_to_num(logged["val/mAP"], nan=0.0)
         self.log_dict(logged, prog_bar=False, sync_dist=False)  # already synced by the metric

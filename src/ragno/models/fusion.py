@@ -98,21 +98,26 @@ class NoFusion(nn.Module):
 
     Args:
         modality: "image" or "lidar".
-        in_channels: per-voxel features of that modality.
+        in_channels: per-voxel features of that modality; ``None`` takes ``image_channels`` or
+            ``lidar_channels`` by modality (the constructor contract every fusion shares).
         grid: the BEV grid; width: w; layers: linear layers before the scatter (0: none).
     """
 
     def __init__(
         self,
         modality: Literal["image", "lidar"] = "image",
-        in_channels: int = 64,
+        in_channels: int | None = None,
         grid: BEVGrid | None = None,
         width: int = 64,
         layers: int = 2,
+        image_channels: int = 64,
+        lidar_channels: int = 64,
     ) -> None:
         super().__init__()
         if modality not in ("image", "lidar"):
             raise DataError(f"fusion=none option modality must be 'image' or 'lidar', got {modality!r}")
+        if in_channels is None:
+            in_channels = image_channels if modality == "image" else lidar_channels
         if in_channels < 1:
             raise DataError(f"fusion=none modality={modality} needs features of width >= 1, got {in_channels}")
         self.modality = modality

@@ -1,0 +1,2 @@
+# No image branch (the 3D_ models).
+name: none

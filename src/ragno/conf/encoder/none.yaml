@@ -1,0 +1,2 @@
+# No LiDAR features: the point cloud only places the image features (the Cam_ models).
+name: none

@@ -1,0 +1,3 @@
+# FPN heads merge their three scales by element-wise max.
+name: max
+op: max
