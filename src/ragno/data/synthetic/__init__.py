@@ -1,0 +1,31 @@
+"""Scene simulator: urban street scenes seen by a rotating LiDAR and pinhole cameras.
+
+``simulate_frame(SimConfig(...), index) -> SimFrame`` is the entry point (see ``frame``); the dataset
+writers (KITTI / nuScenes layouts) build on its records.
+"""
+
+from ragno.data.synthetic.frame import (
+    DISTRACTOR_KINDS,
+    LABELLED_KINDS,
+    CameraModel,
+    CameraView,
+    ObjectLabel,
+    SensorPreset,
+    SimConfig,
+    SimFrame,
+    SimObject,
+    simulate_frame,
+)
+
+__all__ = [
+    "DISTRACTOR_KINDS",
+    "LABELLED_KINDS",
+    "CameraModel",
+    "CameraView",
+    "ObjectLabel",
+    "SensorPreset",
+    "SimConfig",
+    "SimFrame",
+    "SimObject",
+    "simulate_frame",
+]
