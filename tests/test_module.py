@@ -5,7 +5,6 @@ from __future__ import annotations
 import lightning as L
 import torch
 
-from factories import FakeReader
 from ragno.data.datamodule import RagnoDataModule
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
@@ -13,6 +12,8 @@ from ragno.data.targets import TargetBuilder
 from ragno.data.voxelize import Voxelizer
 from ragno.models.rpn import build_rpn
 from ragno.module import RPNModule
+
+from factories import FakeReader
 
 GRID = BEVGrid(cell=0.5, out_stride=4)  # 100 x 100 input cells, 25 x 25 output
 

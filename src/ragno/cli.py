@@ -28,10 +28,16 @@ class Command:
 
 
 COMMANDS: tuple[Command, ...] = (
+    Command(("train",), "train", "ragno.tasks.train:run",
+            "train a preset (model=cam_few, 3d_all, ...); the default: synthetic data at CPU scale"),
     Command(("data", "inspect"), "inspect", "ragno.tasks.data_inspect:run",
             "per-frame points, layers, voxels and objects of a split; PNG pictures with out=DIR"),
+    Command(("data", "synth"), "synth", "ragno.tasks.data_synth:run",
+            "simulated LiDAR + camera street scenes written as a KITTI or nuScenes dataset (resumable)"),
     Command(("bench", "preprocess"), "bench_preprocess", "ragno.bench.preprocess:run_from_config",
             "voxelisation speed on real KITTI scans, against spconv's PointToVoxel"),
+    Command(("bench", "metric"), "bench_metric", "ragno.bench.metric:run_from_config",
+            "seconds to evaluate KITTI-val-sized detections with the BEV AP metric"),
 )
 
 

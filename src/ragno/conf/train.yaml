@@ -1,0 +1,40 @@
+# ragno train: the default is data=synthetic model=cam_few at CPU scale.
+#   ragno train model=cam3d_few data=kitti data.root=PATH        (paper scale: scale=paper)
+#   ragno train -m fusion=concat,none merge=max,softmax          (a sweep)
+defaults:
+  - data: synthetic
+  - voxel: paper
+  - trim: layers
+  - augment: default
+  - backbone: resnet18_fpn
+  - encoder: ndt
+  - fusion: none
+  - merge: softmax
+  - trainer: default
+  - _self_            # before the preset and the scale, so that they set preset, net, optim, trainer
+  - model: cam_few
+  - scale: ${data}
+  - override hydra/help: ragno
+
+preset: Cam_few       # set by model=...
+net:
+  width: 64           # w: channels of the per-voxel features, FPN cores (base) and heads
+  layers: 2           # linear layers of the encoder and the fusion
+  modality: image     # fusion=none: which modality reaches the BEV (image: Cam, lidar: 3D)
+optim:
+  lr: 1.0e-3          # one-cycle maximum
+  weight_decay: 0.0
+  one_cycle: true
+  pct_start: 0.3
+loss:
+  _target_: ragno.models.losses.RPNLoss
+  cls_weight: 1.0
+  reg_weight: 1.0
+top_k: 20             # proposals per sample (KITTI 20, nuScenes 40)
+seed: 0
+ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state)
+
+hydra:
+  job:
+    name: train
+    chdir: false
