@@ -43,6 +43,8 @@ def build_network(cfg: DictConfig) -> RAGNORPN:
     merge = _merge_op(cfg)
     backbone = _component(cfg.backbone, merge=merge)
     encoder = _component(cfg.encoder, grid=grid)
+    if getattr(encoder, "needs_grouped_points", False) and cfg.voxel.get("max_group") is None:
+        raise DataError(f"encoder={names['encoder']} needs each voxel's raw points: set voxel.max_group (e.g. voxel.max_group=32)")
     fusion = _component(
         cfg.fusion,
         image_channels=getattr(backbone, "out_channels", 0),

@@ -1,0 +1,1 @@
+"""Hydra configs of the ragno-pointnet plugin (``pkg://ragno_pointnet.conf``): ``encoder/pointnet.yaml``."""
