@@ -32,9 +32,15 @@ loss:
   reg_weight: 1.0
 top_k: 20             # proposals per sample (KITTI 20, nuScenes 40)
 seed: 0
-ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state)
+ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);
+                      # `last`: this run dir's checkpoints/last.ckpt (with hydra.run.dir=<the run's dir>)
+checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)
+channels_last: false  # convert the model to torch.channels_last memory format
 
 hydra:
   job:
     name: train
     chdir: false
+  callbacks:
+    sweep_summary:    # -m: summary.json / summary.csv of every job's final metrics in the sweep dir
+      _target_: ragno.tasks.sweep.SweepSummary

@@ -1,13 +1,27 @@
-"""``ragno train``: fit a preset on a dataset; checkpoints, logs and a metrics JSON in the run directory."""
+"""``ragno train``: fit a preset on a dataset; checkpoints, logs and a metrics JSON in the run directory.
+
+Resume: ``ckpt_path=PATH`` continues a run exactly (global step, optimiser, LR scheduler, loops);
+``ckpt_path=last hydra.run.dir=DIR`` continues the run in DIR from ``DIR/checkpoints/last.ckpt``
+(a fresh start when there is none yet, so the same command can be re-issued after a kill).
+``checkpoint_every_n_steps=N`` also refreshes last.ckpt every N optimiser steps, so that a run
+killed mid-epoch loses at most N steps.
+
+DDP: ``trainer.strategy=ddp trainer.devices=N`` relaunches this command once per extra rank
+(Lightning's subprocess launcher); ``relaunchable_argv`` makes that command line a ``ragno train``
+one again. A Hydra multirun with such a strategy is refused (``check_multirun_ddp``).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator, Sequence
 
 import lightning as L
+import torch
 from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger
@@ -17,6 +31,17 @@ from rich.table import Table
 from ragno.build import build_module
 from ragno.console import wide_console
 from ragno.data.build import build_datamodule
+from ragno.data.errors import DataError
+
+# Strategies whose launcher re-runs the command line once per extra local rank.
+SUBPROCESS_STRATEGIES = (
+    "ddp",
+    "ddp_find_unused_parameters_true",
+    "ddp_find_unused_parameters_false",
+    "ddp_static_graph",
+    "fsdp",
+    "deepspeed",
+)
 
 
 def run_dir(cfg: DictConfig) -> Path:
@@ -34,12 +59,114 @@ def write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
-def make_trainer(cfg: DictConfig, out: Path) -> L.Trainer:
+def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
+    """The checkpoint ``trainer.fit`` resumes from: ``None`` (fresh), ``cfg.ckpt_path``, or for
+    ``ckpt_path=last`` the run directory's ``checkpoints/last.ckpt`` (``None`` when it does not exist yet).
+
+    Raises DataError when an explicit path does not exist.
+    """
+    ckpt = cfg.get("ckpt_path")
+    if ckpt is None:
+        return None
+    if str(ckpt) == "last":
+        last = out / "checkpoints" / "last.ckpt"
+        return str(last) if last.is_file() else None
+    path = Path(str(ckpt)).expanduser()
+    if not path.is_file():
+        raise DataError(
+            f"ckpt_path={ckpt}: no such checkpoint file (use ckpt_path=last with hydra.run.dir=<run dir> "
+            "to continue a run from its last checkpoint)"
+        )
+    return str(path)
+
+
+def world_size(cfg: DictConfig) -> int:
+    """Processes the trainer asks for: devices x num_nodes (``devices`` an int, a list or "auto"/-1 = many)."""
+    devices = cfg.trainer.get("devices", 1)
+    if isinstance(devices, str) and devices.strip().lstrip("-").isdigit():
+        devices = int(devices)
+    if isinstance(devices, int):
+        n = devices if devices > 0 else 2  # -1: all devices; count it as several
+    elif isinstance(devices, str):
+        n = 1 if devices == "auto" else len([d for d in devices.split(",") if d.strip()])
+    else:
+        n = len(devices)
+    return n * int(cfg.trainer.get("num_nodes", 1) or 1)
+
+
+def check_multirun_ddp(cfg: DictConfig) -> None:
+    """Refuse a Hydra multirun job whose strategy relaunches the command line (``ddp`` and kin).
+
+    Lightning's subprocess launcher re-runs ``sys.argv``: inside a sweep that is the whole ``-m``
+    sweep again, once per rank. Raises DataError saying what to do instead. Allowed where the
+    cluster starts the ranks itself (SLURM tasks, e.g. hydra-submitit-launcher jobs, or torchrun):
+    then nothing is relaunched.
+    """
+    from hydra.types import RunMode
+    from lightning.fabric.plugins.environments import SLURMEnvironment, TorchElasticEnvironment
+
+    try:
+        multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    except ValueError:
+        return
+    if SLURMEnvironment.detect() or TorchElasticEnvironment.detect():
+        return
+    strategy = str(cfg.trainer.get("strategy", "auto"))
+    if multirun and world_size(cfg) > 1 and strategy in (*SUBPROCESS_STRATEGIES, "auto"):
+        raise DataError(
+            f"trainer.strategy={strategy} with {world_size(cfg)} processes in a Hydra multirun (-m): Lightning would "
+            "relaunch the whole sweep in every rank. In a sweep use trainer.strategy=ddp_spawn, or run each "
+            "configuration as its own `ragno train` (e.g. one srun per job with a SLURM launcher), or drop -m."
+        )
+
+
+@contextlib.contextmanager
+def relaunchable_argv() -> Iterator[None]:
+    """Within the block ``sys.argv`` re-runs this ``ragno <command>`` when Lightning relaunches it.
+
+    ``ragno.cli`` sets ``sys.argv = ["ragno train", *overrides]`` for Hydra; Lightning's DDP launcher
+    re-runs ``[python, abspath(sys.argv[0]), *sys.argv[1:]]`` (console script) or
+    ``[python, -m, __main__.__spec__.name, *sys.argv[1:]]`` (``python -m ragno.cli``). Both need the
+    script and the subcommand words back, which this restores (and undoes on exit).
+    """
+    import __main__
+
+    saved = list(sys.argv)
+    prog = saved[0].split() if saved else []
+    if len(prog) > 1 and prog[0] == "ragno":
+        script = getattr(__main__, "__file__", None) or prog[0]
+        sys.argv = [script, *prog[1:], *saved[1:]]
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+class RecordProgress(L.Callback):
+    """Puts the final ``epoch`` and ``global_step`` into ``trainer.callback_metrics`` when fit ends.
+
+    ``ddp_spawn`` trains in child processes and hands back only the weights and the callback
+    metrics: this is how the main process learns how far training went.
+    """
+
+    def on_fit_end(self, trainer: L.Trainer, module: L.LightningModule) -> None:
+        trainer.callback_metrics["epoch"] = torch.tensor(float(trainer.current_epoch))
+        trainer.callback_metrics["global_step"] = torch.tensor(float(trainer.global_step))
+
+
+def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callback] = ()) -> L.Trainer:
     """A Lightning Trainer with ``cfg.trainer`` arguments, checkpoints (last + best val/mAP) and CSV logs."""
+    ckdir = out / "checkpoints"
     callbacks = [
-        ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val/mAP", mode="max", save_last=True),
+        *extra_callbacks,
+        RecordProgress(),
+        ModelCheckpoint(dirpath=ckdir, filename="best", monitor="val/mAP", mode="max", save_last=True),
         LearningRateMonitor(logging_interval="step"),
     ]
+    every = cfg.get("checkpoint_every_n_steps")
+    if every:
+        # Refreshes last.ckpt every N steps (save_top_k=0: no other file), so a mid-epoch kill loses < N steps.
+        callbacks.append(ModelCheckpoint(dirpath=ckdir, save_top_k=0, save_last=True, every_n_train_steps=int(every)))
     if wide_console().is_terminal:
         callbacks.append(RichProgressBar())
     loggers = [CSVLogger(out, name="csv", version="")]
@@ -62,17 +189,25 @@ def metrics_table(metrics: dict[str, float], classes: tuple[str, ...], title: st
     return table
 
 
-def run(cfg: DictConfig) -> dict[str, float]:
-    """Entry point of ``ragno train``: returns (and writes to metrics.json) the final metrics."""
+def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, float]:
+    """Entry point of ``ragno train``: returns (and writes to metrics.json) the final metrics.
+
+    ``callbacks`` are added to the trainer's (for tests and programmatic use).
+    """
     out = run_dir(cfg)
+    check_multirun_ddp(cfg)
+    ckpt_path = resolve_ckpt_path(cfg, out)
     L.seed_everything(int(cfg.seed), workers=True)
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
-    trainer = make_trainer(cfg, out)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    if cfg.get("channels_last", False):
+        module = module.to(memory_format=torch.channels_last)
+    trainer = make_trainer(cfg, out, callbacks)
+    with relaunchable_argv():
+        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
-    metrics["epoch"] = float(trainer.current_epoch)
-    metrics["global_step"] = float(trainer.global_step)
+    metrics.setdefault("epoch", float(trainer.current_epoch))
+    metrics.setdefault("global_step", float(trainer.global_step))
     if trainer.is_global_zero:
         write_json(out / "metrics.json", {"preset": cfg.preset, "metrics": metrics})
         classes = tuple(cfg.data.classes)

@@ -1,0 +1,128 @@
+"""The summary of a ``ragno train -m ...`` sweep: each job's overrides and final metrics in one file.
+
+A Hydra ``Callback`` (registered in ``conf/train.yaml`` under ``hydra.callbacks``) that, when the
+multirun ends, reads ``<job dir>/metrics.json`` and ``<job dir>/.hydra/overrides.yaml`` of every job
+under the sweep directory and writes ``summary.json`` and ``summary.csv`` there (atomically), then
+prints a Rich table. A job without metrics.json (it failed or was killed) is listed with status
+"missing", never dropped.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+from rich.table import Table
+
+SUMMARY_METRICS = ("val/mAP", "val/loss", "train/loss", "global_step")
+
+
+def _finite(v: Any) -> Any:
+    """JSON-safe value: NaN and infinities become ``None``."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def job_dirs(sweep_dir: Path) -> list[Path]:
+    """Job directories of a sweep: those holding ``.hydra/overrides.yaml``, sorted by job number."""
+    dirs = [p.parent.parent for p in sweep_dir.glob("**/.hydra/overrides.yaml")]
+
+    def key(p: Path) -> tuple[int, str]:
+        name = p.relative_to(sweep_dir).as_posix()
+        return (int(name) if name.isdigit() else 1 << 30, name)
+
+    return sorted(dirs, key=key)
+
+
+def collect(sweep_dir: Path) -> list[dict[str, Any]]:
+    """One row per job: ``{"job", "dir", "overrides", "status", "preset", "metrics"}``.
+
+    ``overrides`` is the job's own override list (``["merge=max", ...]``), ``status`` "ok" when its
+    metrics.json exists, else "missing" (``metrics`` empty then).
+    """
+    rows = []
+    for d in job_dirs(sweep_dir):
+        overrides = [str(o) for o in OmegaConf.load(d / ".hydra" / "overrides.yaml")]
+        row: dict[str, Any] = {
+            "job": d.relative_to(sweep_dir).as_posix(),
+            "dir": str(d),
+            "overrides": overrides,
+            "status": "missing",
+            "preset": None,
+            "metrics": {},
+        }
+        mfile = d / "metrics.json"
+        if mfile.is_file():
+            data = json.loads(mfile.read_text())
+            row.update(status="ok", preset=data.get("preset"), metrics={k: _finite(float(v)) for k, v in data.get("metrics", {}).items()})
+        rows.append(row)
+    return rows
+
+
+def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
+    """Write ``summary.json`` (the rows) and ``summary.csv`` (job, overrides, status, every metric)."""
+    jpath, cpath = sweep_dir / "summary.json", sweep_dir / "summary.csv"
+    _atomic_write(jpath, json.dumps({"sweep_dir": str(sweep_dir), "runs": rows}, indent=2, sort_keys=True) + "\n")
+    names = sorted({k for r in rows for k in r["metrics"]})
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["job", "overrides", "status", "preset", *names])
+    for r in rows:
+        w.writerow(
+            [
+                r["job"],
+                " ".join(r["overrides"]),
+                r["status"],
+                r["preset"] or "",
+                *("" if r["metrics"].get(n) is None else r["metrics"][n] for n in names),
+            ]
+        )
+    _atomic_write(cpath, buf.getvalue())
+    return jpath, cpath
+
+
+def varying(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """Each row's overrides less those every job shares (what the sweep varies), in order."""
+    common = set.intersection(*(set(r["overrides"]) for r in rows)) if len(rows) > 1 else set()
+    return [[o for o in r["overrides"] if o not in common] for r in rows]
+
+
+def summary_table(rows: list[dict[str, Any]], title: str) -> Table:
+    """A Rich table: job, the swept overrides, status and ``SUMMARY_METRICS`` (mAP in %)."""
+    table = Table(title=title)
+    for c in ("job", "overrides", "status", *SUMMARY_METRICS):
+        table.add_column(c, justify="left" if c in ("job", "overrides", "status") else "right")
+    for r, swept in zip(rows, varying(rows)):
+        cells = []
+        for m in SUMMARY_METRICS:
+            v = r["metrics"].get(m)
+            cells.append("-" if v is None else f"{100 * v:.2f}" if m == "val/mAP" else f"{v:.4g}")
+        table.add_row(r["job"], " ".join(swept), r["status"], *cells)
+    return table
+
+
+class SweepSummary(Callback):
+    """Hydra callback: on multirun end, summarise every job of the sweep directory."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        if not sweep_dir.is_dir():
+            return
+        rows = collect(sweep_dir)
+        jpath, _ = write_summary(sweep_dir, rows)
+        from ragno.console import wide_console
+
+        console = wide_console()
+        console.print(summary_table(rows, f"sweep: {len(rows)} runs"))
+        console.print(f"summary: {jpath} (and summary.csv)")
