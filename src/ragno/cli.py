@@ -38,6 +38,8 @@ COMMANDS: tuple[Command, ...] = (
             "voxelisation speed on real KITTI scans, against spconv's PointToVoxel"),
     Command(("bench", "metric"), "bench_metric", "ragno.bench.metric:run_from_config",
             "seconds to evaluate KITTI-val-sized detections with the BEV AP metric"),
+    Command(("bench", "model"), "bench_model", "ragno.bench.model:run_from_config",
+            "parameters and time per sample of a preset (paper scale by default)"),
     Command(("bench", "synth"), "bench_synth", "ragno.bench.synth:run_from_config",
             "simulator speed: frames per second per core"),
 )

@@ -1,0 +1,31 @@
+"""``ragno bench model`` on a tiny network: figures are produced and consistent."""
+
+from __future__ import annotations
+
+from hydra import compose, initialize_config_module
+
+from ragno.bench.model import random_batch, run
+from ragno.build import build_network
+from ragno.data.build import grid_from_config
+
+
+def test_bench_model_reports_parameters_and_times():
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        cfg = compose("bench_model", overrides=["model=cam3d_few", "net.width=8", "voxel.cell=0.5", "bench.repeats=1",
+                                                "bench.voxels=500", "bench.full=[64,96]", "bench.crop=[64,64]"])
+    assert cfg.bench.threads == 1
+    r = run(cfg)
+    assert r["parameters"] == sum(p.numel() for p in build_network(cfg).parameters())
+    assert set(r["parameters_by_part"]) >= {"backbone", "encoder", "fusion", "cls_head", "reg_head"}
+    assert r["forward_crop_s"] > 0 and r["forward_backward_crop_s"] > 0 and r["full_frames_per_s"] > 0
+    assert r["grid"] == [100, 100]
+
+
+def test_bench_model_defaults_to_the_paper_scale():
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        cfg = compose("bench_model")
+    assert cfg.voxel.cell == 0.0625 and cfg.net.width == 64 and tuple(cfg.bench.full) == (375, 1242)
+    grid = grid_from_config(cfg)
+    b = random_batch(grid, (16, 24), 300, 3, "cpu")
+    assert b.voxel_features.shape == (300, 15) and b.voxel_coords[:, 1:].unique(dim=0).shape[0] == 300
+    assert bool((b.main_pixels[:, 0] < 24).all() and (b.main_pixels[:, 1] < 16).all())
