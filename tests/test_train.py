@@ -48,6 +48,10 @@ def test_sweep_writes_one_summary_of_every_job(kitti_root: Path, tmp_path: Path)
     rc = main(["train", "-m", "merge=max,softmax", *cheap(kitti_root), f"hydra.sweep.dir={sweep}"])
     assert rc == 0
     assert (sweep / "0" / "metrics.json").is_file() and (sweep / "1" / "metrics.json").is_file()
+    for job in ("0", "1"):  # each run: resolved config, checkpoints, CSV and TensorBoard logs
+        d = sweep / job
+        assert (d / ".hydra" / "config.yaml").is_file() and (d / "checkpoints" / "last.ckpt").is_file()
+        assert (d / "csv" / "metrics.csv").is_file() and list((d / "tensorboard").glob("events.out.tfevents.*"))
     summary = json.loads((sweep / "summary.json").read_text())
     runs = summary["runs"]
     assert [r["job"] for r in runs] == ["0", "1"]

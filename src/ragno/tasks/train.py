@@ -24,7 +24,7 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
-from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
@@ -169,13 +169,7 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
         callbacks.append(ModelCheckpoint(dirpath=ckdir, save_top_k=0, save_last=True, every_n_train_steps=int(every)))
     if wide_console().is_terminal:
         callbacks.append(RichProgressBar())
-    loggers = [CSVLogger(out, name="csv", version="")]
-    try:
-        from lightning.pytorch.loggers import TensorBoardLogger
-
-        loggers.append(TensorBoardLogger(out, name="tensorboard", version=""))
-    except (ImportError, ModuleNotFoundError):  # tensorboard is optional
-        pass
+    loggers = [CSVLogger(out, name="csv", version=""), TensorBoardLogger(out, name="tensorboard", version="")]
     kwargs = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items() if v is not None}
     return L.Trainer(default_root_dir=str(out), callbacks=callbacks, logger=loggers, **kwargs)
 
