@@ -6,6 +6,7 @@ and ``decode`` + the metric in validation.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Callable, Sequence
 
 import lightning as L
@@ -15,7 +16,21 @@ from torch import nn
 from ragno.data.grid import BEVGrid
 from ragno.models.decode import Proposals, decode
 from ragno.models.losses import RPNLoss
-from ragno.structures import CLASSES, Batch
+from ragno.structures import CLASSES, IGNORE, Batch, Boxes
+
+
+def boxes_on_grid(boxes: Sequence[Boxes], grid: BEVGrid) -> list[Boxes]:
+    """``boxes`` (per sample) with the class boxes centred off ``grid`` relabelled ``IGNORE``.
+
+    The network cannot propose an object whose centre has no output cell (KITTI labels reach
+    beyond 50 m): as ground truth it would cap every model's recall, so, as for the targets
+    (``Targets.num_outside``), validation ignores it (a proposal on it is no error either).
+    """
+    out = []
+    for b in boxes:
+        off = (b.label != IGNORE) & ~grid.inside(b.center[:, :2])
+        out.append(dataclasses.replace(b, label=torch.where(off, torch.full_like(b.label, IGNORE), b.label)) if bool(off.any()) else b)
+    return out
 
 
 class RPNModule(L.LightningModule):
@@ -90,7 +105,8 @@ class RPNModule(L.LightningModule):
             self.log("val/loss", loss.total, batch_size=batch.size, sync_dist=True)
         if self.val_metric is not None:
             props = decode(out.heatmap, out.regression, self.grid, top_k=self.top_k)
-            self.val_metric.update(props, batch.boxes, batch.dontcare, batch.lidar_to_image)
+            self.val_metric.update(props, boxes_on_grid(batch.boxes, self.grid), batch.dontcare, batch.lidar_to_image)
+
 
     def on_validation_epoch_end(self) -> None:
         if self.val_metric is None:
