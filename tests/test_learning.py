@@ -1,4 +1,4 @@
-"""Targets, decode and the metric line up; and the default model learns on synthetic data.
+"""Targets, decode and the metric line up (the AP-floor training test is still to come).
 
 * Decoding the target maps themselves (heatmap as logits, the regression targets) through
   ``decode`` and ``BEVAveragePrecision`` must give AP = 1 for every class present: every object
