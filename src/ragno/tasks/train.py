@@ -46,10 +46,12 @@ SUBPROCESS_STRATEGIES = (
 
 def run_dir(cfg: DictConfig) -> Path:
     """The Hydra run (or sweep job) directory; the current directory outside Hydra."""
-    try:
-        return Path(HydraConfig.get().runtime.output_dir)
-    except ValueError:
+    # Outside a Hydra app (the Python API, tests) there is no run directory, or only the stale
+    # config of an earlier compose() whose runtime.output_dir is unset.
+    if not HydraConfig.initialized():
         return Path.cwd()
+    out = OmegaConf.select(HydraConfig.get(), "runtime.output_dir", default=None, throw_on_missing=False)
+    return Path(out) if out else Path.cwd()
 
 
 def write_json(path: Path, data: Any) -> None:
