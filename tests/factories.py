@@ -65,3 +65,32 @@ class FakeReader:
     def __getitem__(self, i: int) -> Sample:
         w, h = (1242, 375) if i % 2 == 0 else (1224, 370)
         return make_sample(width=w, height=h, seed=i, frame_id=self.frame_ids[i], labelled=self.labelled)
+
+
+def fake_datamodule(grid, n: int = 4, batch_size: int = 2, num_workers: int = 0):
+    """A RagnoDataModule over ``FakeReader(n)`` (train = val) on ``grid``, field-of-view filter only."""
+    from ragno.data.datamodule import RagnoDataModule
+    from ragno.data.fov import FovFilter
+    from ragno.data.targets import TargetBuilder
+    from ragno.data.voxelize import Voxelizer
+
+    reader = FakeReader(n)
+    return RagnoDataModule(
+        train_reader=lambda: reader,
+        val_reader=lambda: reader,
+        train_stages=[FovFilter()],
+        eval_stages=[FovFilter()],
+        voxelize=Voxelizer(x_range=grid.x_range, y_range=grid.y_range, cell=grid.cell, out_stride=grid.out_stride),
+        targets=TargetBuilder(grid, num_classes=3),
+        batch_size=batch_size,
+        num_workers=num_workers,
+    )
+
+
+def all_kitti_frames_split(root, tmp) -> str:
+    """A split file (in ``tmp``) listing every frame under ``root/training/velodyne``, for real-data tests."""
+    frames = sorted(p.stem for p in (root / "training" / "velodyne").glob("*.bin"))
+    assert frames, f"no frames under {root}/training/velodyne"
+    split = tmp / "all.txt"
+    split.write_text("\n".join(frames) + "\n")
+    return str(split)

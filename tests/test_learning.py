@@ -20,6 +20,8 @@ from ragno.metrics import BEVAveragePrecision
 from ragno.models.decode import decode
 from ragno.module import boxes_on_grid
 
+from factories import all_kitti_frames_split
+
 
 def _compose(overrides: list[str]):
     with initialize_config_module("ragno.conf", version_base=None):
@@ -51,10 +53,7 @@ def _all_present_one(ap: dict[str, float]) -> None:
 
 @pytest.mark.parametrize("scale", ["paper", "cpu"])
 def test_decoded_targets_give_ap_one_on_kitti(kitti_root: Path, tmp_path: Path, scale: str) -> None:
-    frames = sorted(p.stem for p in (kitti_root / "training" / "velodyne").glob("*.bin"))
-    assert frames, f"no frames under {kitti_root}"
-    split = tmp_path / "all.txt"
-    split.write_text("\n".join(frames) + "\n")
+    split = all_kitti_frames_split(kitti_root, tmp_path)
     cfg = _compose(["data=kitti", f"data.root={kitti_root}", f"data.splits.val={split}", f"scale={scale}"])
     # Class boxes beyond the grid are ignored, as in validation (RPNModule); some are inside.
     ap = _target_ap(cfg, "val")

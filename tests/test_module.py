@@ -5,30 +5,17 @@ from __future__ import annotations
 import lightning as L
 import torch
 
-from ragno.data.datamodule import RagnoDataModule
-from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
-from ragno.data.targets import TargetBuilder
-from ragno.data.voxelize import Voxelizer
 from ragno.models.rpn import build_rpn
 from ragno.module import RPNModule
 
-from factories import FakeReader
+from factories import fake_datamodule
 
 GRID = BEVGrid(cell=0.5, out_stride=4)  # 100 x 100 input cells, 25 x 25 output
 
 
-def _datamodule(n: int = 4) -> RagnoDataModule:
-    reader = FakeReader(n)
-    return RagnoDataModule(
-        train_reader=lambda: reader,
-        val_reader=lambda: reader,
-        train_stages=[FovFilter()],
-        eval_stages=[FovFilter()],
-        voxelize=Voxelizer(x_range=GRID.x_range, y_range=GRID.y_range, cell=GRID.cell, out_stride=GRID.out_stride),
-        targets=TargetBuilder(GRID, num_classes=3),
-        batch_size=2,
-    )
+def _datamodule(n: int = 4):
+    return fake_datamodule(GRID, n=n)
 
 
 def test_module_overfits_a_few_samples():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 
 from ragno.data.collate import collate
-from ragno.data.datamodule import RagnoDataModule
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset
@@ -14,7 +13,7 @@ from ragno.data.voxelize import Voxelizer
 from ragno.geometry import in_image, project
 from ragno.structures import Batch
 
-from factories import FakeReader, make_sample
+from factories import FakeReader, fake_datamodule, make_sample
 
 GRID = BEVGrid(cell=0.25, out_stride=2)
 
@@ -90,17 +89,7 @@ def test_collate_without_labels_has_no_targets():
 
 
 def test_datamodule_loaders_yield_batches_with_workers():
-    reader = FakeReader(5)
-    dm = RagnoDataModule(
-        train_reader=lambda: reader,
-        val_reader=lambda: reader,
-        train_stages=[FovFilter()],
-        eval_stages=[FovFilter()],
-        voxelize=Voxelizer(x_range=GRID.x_range, y_range=GRID.y_range, cell=GRID.cell, out_stride=GRID.out_stride),
-        targets=TargetBuilder(GRID, num_classes=3),
-        batch_size=2,
-        num_workers=2,
-    )
+    dm = fake_datamodule(GRID, n=5, batch_size=2, num_workers=2)
     dm.setup("fit")
     sizes = [b.size for b in dm.train_dataloader()]
     assert sorted(sizes) == [1, 2, 2]

@@ -18,6 +18,8 @@ from ragno.data.nuscenes import NuScenesReader
 from ragno.data.voxelize import Voxelizer
 from ragno.geometry import points_in_boxes
 
+from factories import all_kitti_frames_split
+
 GRID = BEVGrid()
 # Measured on the sample frames: every main point lies inside its box (0 px excess); 1 px leaves room
 # for hand-drawn KITTI boxes of other drives.
@@ -27,11 +29,7 @@ NUSCENES_TOL_PX = 0.5
 
 def all_kitti_frames(root: Path, tmp: Path) -> KittiReader:
     """A reader over every frame of training/ (all .bin files found), through a split file of our own."""
-    frames = sorted(p.stem for p in (root / "training" / "velodyne").glob("*.bin"))
-    assert frames, f"no frames under {root}/training/velodyne"
-    split = tmp / "all.txt"
-    split.write_text("\n".join(frames) + "\n")
-    return KittiReader(root, split=str(split), subset="training")
+    return KittiReader(root, split=all_kitti_frames_split(root, tmp), subset="training")
 
 
 def check_main_points_in_boxes(sample, tol: float) -> list[float]:

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from ragno.data.grid import BEVGrid
-from ragno.models.decode import Proposals, decode
+from ragno.models.decode import decode
 from ragno.models.losses import RPNLoss
 from ragno.structures import CLASSES, IGNORE, Batch, Boxes
 
@@ -92,11 +92,6 @@ class RPNModule(L.LightningModule):
         )
         self.log("loss", loss.total, batch_size=batch.size, prog_bar=True, logger=False)
         return loss.total
-
-    def proposals(self, batch: Batch) -> list[Proposals]:
-        """Decoded proposals of ``batch`` (no gradient)."""
-        out = self.model(batch)
-        return decode(out.heatmap, out.regression, self.grid, top_k=self.top_k)
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         out = self.model(batch)
