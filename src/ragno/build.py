@@ -61,7 +61,7 @@ def build_module(cfg: DictConfig) -> RPNModule:
     from ragno.metrics import BEVAveragePrecision
 
     classes = tuple(cfg.data.classes)
-    return RPNModule(
+    module = RPNModule(
         build_network(cfg),
         grid_from_config(cfg),
         loss=instantiate(cfg.loss),
@@ -73,3 +73,5 @@ def build_module(cfg: DictConfig) -> RPNModule:
         one_cycle=bool(cfg.optim.one_cycle),
         pct_start=float(cfg.optim.pct_start),
     )
+    module.run_config = OmegaConf.to_container(cfg, resolve=True)
+    return module

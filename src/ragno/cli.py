@@ -30,6 +30,10 @@ class Command:
 COMMANDS: tuple[Command, ...] = (
     Command(("train",), "train", "ragno.tasks.train:run",
             "train a preset (model=cam_few, 3d_all, ...); the default: synthetic data at CPU scale"),
+    Command(("eval",), "eval", "ragno.tasks.evaluate:run",
+            "BEV AP of checkpoints by number of test laser layers: table, JSON/CSV and figure"),
+    Command(("predict",), "predict", "ragno.tasks.predict:run",
+            "proposals per frame in KITTI label format and JSON; pictures with viz=true"),
     Command(("data", "inspect"), "inspect", "ragno.tasks.data_inspect:run",
             "per-frame points, layers, voxels and objects of a split; PNG pictures with out=DIR"),
     Command(("data", "synth"), "synth", "ragno.tasks.data_synth:run",

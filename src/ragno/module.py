@@ -75,6 +75,9 @@ class RPNModule(L.LightningModule):
         self.weight_decay = float(weight_decay)
         self.one_cycle = bool(one_cycle)
         self.pct_start = float(pct_start)
+        #: The resolved run config (a plain dict), saved in every checkpoint so that ``ragno eval``
+        #: and ``ragno predict`` rebuild the network from the checkpoint alone (``ragno.inference``).
+        self.run_config: dict | None = None
 
     def forward(self, batch: Batch):
         return self.model(batch)
@@ -114,6 +117,12 @@ class RPNModule(L.LightningModule):
         logged["val/mAP"] = torch.nan_to_num(logged["val/mAP"], nan=0.0)
         self.log_dict(logged, prog_bar=False, sync_dist=False)  # already synced by the metric
         self.log("mAP", logged["val/mAP"], prog_bar=True, logger=False)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if self.run_config is not None:
+            import ragno
+
+            checkpoint["ragno"] = {"config": self.run_config, "version": ragno.__version__}
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)

@@ -1,0 +1,35 @@
+# ragno eval: BEV AP at IoU 0.5 of trained models by number of test laser layers.
+#   ragno eval ckpt=RUN_DIR/checkpoints/last.ckpt                        (synthetic val, 64 ... 8 layers)
+#   ragno eval ckpt=PATH data=kitti data.root=ROOT eval.layers=[64,48,32,24,16,8]
+#   ragno eval ckpt=[a.ckpt,b.ckpt] | ckpt=SWEEP_DIR                      (one table and figure comparing them)
+#   ragno eval ckpt=PATH data=nuscenes data.root=ROOT eval.topk=40        (transfer; AP per camera too)
+# The network, its grid and classes come from each checkpoint; the data from this command.
+defaults:
+  - data: synthetic
+  - override hydra/help: ragno
+  - _self_
+
+ckpt: ???            # a checkpoint, a run or sweep directory, or a list [a,b,...]
+split: val           # the data.splits entry to evaluate (train | val | test)
+seed: 0
+eval:
+  layers: auto       # test layer counts: a list, an int, null (unaltered clouds), or auto = 64, 48, 32, 24, 16, 8
+                     # scaled to the sensor (32 layers: 32, 24, 16, 12, 8, 4)
+  trim: layers       # layers: keep N evenly spaced layers | uniform: keep the same share of points | none
+  topk: null         # proposals per sample; null = the checkpoint's (20 on KITTI; the paper uses 40 on nuScenes)
+  iou: 0.5
+  interpolation: r40 # r40 (KITTI AP|R40) | r11 | r101 (COCO)
+  gt_region: square  # square of side sqrt(w^2 + l^2) | tight (axis-aligned box of the rotated footprint)
+  checkpoint: last   # which file of a run / sweep directory: last | best (by validation mAP)
+  per_camera: auto   # also AP per camera: auto = on nuScenes
+  batch_size: 1
+  num_workers: ${data.loader.num_workers}
+  device: auto       # auto (cuda if available) | cpu | cuda | cuda:N
+  precision: "32"    # 32 | bf16 | 16 (autocast)
+
+hydra:
+  run:
+    dir: outputs/eval/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    name: eval
+    chdir: false
