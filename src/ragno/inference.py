@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader
 from ragno.data.collate import collate
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
-from ragno.models.decode import Proposals, decode
+from ragno.models.decode import Proposals
 from ragno.structures import Batch, ProcessedSample
 
 #: Key of ragno's entry in a Lightning checkpoint.
@@ -246,7 +246,6 @@ def iter_proposals(
         batch_dev = batch.to(device)
         with autocast(device, precision):
             out = module.model(batch_dev)
-        heat, reg = out.heatmap.float(), out.regression.float()
-        props = decode(heat, reg, module.grid, top_k=k)
+        props = module.propose(out, top_k=k)
         props = [Proposals(**{f.name: getattr(p, f.name).cpu() for f in dataclasses.fields(p)}) for p in props]
         yield items, batch, props

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from ragno.data.grid import BEVGrid
-from ragno.models.decode import decode
+from ragno.models.decode import Proposals, decode
 from ragno.models.losses import RPNLoss
 from ragno.structures import CLASSES, IGNORE, Batch, Boxes
 
@@ -102,9 +102,21 @@ class RPNModule(L.LightningModule):
             loss = self.loss(out, batch)
             self.log("val/loss", loss.total, batch_size=batch.size, sync_dist=True)
         if self.val_metric is not None:
-            props = decode(out.heatmap, out.regression, self.grid, top_k=self.top_k)
+            props = self.propose(out)
             self.val_metric.update(props, boxes_on_grid(batch.boxes, self.grid), batch.dontcare, batch.lidar_to_image)
 
+
+    def propose(self, out: Any, top_k: int | None = None) -> list[Proposals]:
+        """Proposals per sample from the network's raw output (``top_k``: None = the module's).
+
+        A network with its own ``decode(out, grid, top_k=...)`` (an anchor-based one) decodes
+        itself; otherwise ``out`` is an ``RPNOutput`` (class heatmaps + (dx, dy, s) maps).
+        """
+        k = self.top_k if top_k is None else int(top_k)
+        own = getattr(self.model, "decode", None)
+        if callable(own):
+            return own(out, self.grid, top_k=k)
+        return decode(out.heatmap.float(), out.regression.float(), self.grid, top_k=k)
 
     def on_validation_epoch_end(self) -> None:
         if self.val_metric is None:
