@@ -181,3 +181,13 @@ def test_eval_on_real_nuscenes_per_camera(nuscenes_root: Path, tiny_checkpoint: 
     for c in report["classes"]:
         assert sum(r["num_gt"][c] for r in cams) == total[0]["num_gt"][c]
     assert (out / "eval_cameras.csv").is_file()
+
+
+@pytest.mark.slow
+def test_last_checkpoint_is_the_final_state(tiny_synthetic_root: Path, tmp_path: Path) -> None:
+    """last.ckpt holds the last epoch even when validation mAP stops improving (an untrained model: 0)."""
+    ckpt = train_tiny(tiny_synthetic_root, tmp_path / "run", "model=3d_all", "trainer.max_epochs=2")
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())["metrics"]
+    assert state["global_step"] == metrics["global_step"] == 2  # 3 train frames: one batch of 4 per epoch
+    assert state["epoch"] == 1

@@ -162,7 +162,9 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     callbacks = [
         *extra_callbacks,
         RecordProgress(),
-        ModelCheckpoint(dirpath=ckdir, filename="best", monitor="val/mAP", mode="max", save_last=True),
+        ModelCheckpoint(dirpath=ckdir, filename="best", monitor="val/mAP", mode="max"),
+        # last.ckpt after every epoch: Lightning's save_last only follows a new best one.
+        ModelCheckpoint(dirpath=ckdir, filename="last", monitor=None, save_top_k=1, enable_version_counter=False),
         LearningRateMonitor(logging_interval="step"),
     ]
     every = cfg.get("checkpoint_every_n_steps")

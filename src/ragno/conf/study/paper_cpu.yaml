@@ -1,0 +1,45 @@
+# The study of docs/results at one reduced CPU scale, the same for every model: the default
+# `ragno train` scale (scale=cpu: 0.25 m input cells, width 16, 10 epochs, one-cycle max lr 2e-3)
+# on 250 synthetic hdl64 KITTI-format frames (200 train / 50 val), seed 0.
+name: paper_cpu
+# Overrides of every training run (and the data of every KITTI-format evaluation).
+data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
+train: [scale=cpu, seed=0]
+# The nuScenes-format set (evaluation only): `ragno data synth format=nuscenes`, hdl32 + six cameras.
+transfer: {frames: 20, sensor: hdl32, seed: 1, val_fraction: 0.0, frames_per_scene: 10}
+runs:                      # name -> the overrides that make it
+  cam3d_all: [model=cam3d_all]
+  cam3d_few: [model=cam3d_few]
+  cam_all: [model=cam_all]
+  cam_few: [model=cam_few]
+  3d_all: [model=3d_all]
+  3d_few: [model=3d_few]
+  pp_all: [model=pp_all]
+  pp_few: [model=pp_few]
+  cam_few_merge_max: [model=cam_few, merge=max]
+  cam_few_trim_uniform: [model=cam_few, trim=uniform]
+  cam_few_fusion_late: [model=cam_few, fusion=late]
+evals:                     # name -> runs compared in one table and figure, and eval overrides
+  presets:
+    title: "All eight presets by number of test layers (the paper's Table and Figure)"
+    runs: [pp_all, pp_few, 3d_all, 3d_few, cam3d_all, cam3d_few, cam_all, cam_few]
+    overrides: [eval.layers=auto]
+  merge:
+    title: "FPN merge: softmax vs max (Cam_few)"
+    runs: [cam_few, cam_few_merge_max]
+    overrides: [eval.layers=auto]
+  trim:
+    title: "Training trim: layers vs uniform points (Cam_few), tested on layers"
+    runs: [cam_few, cam_few_trim_uniform]
+    overrides: [eval.layers=auto]
+  fusion:
+    title: "Fusion: none (Cam_few) vs concat (Cam3D_few) vs late, same settings"
+    runs: [cam_few, cam3d_few, cam_few_fusion_late]
+    overrides: [eval.layers=auto]
+  transfer:
+    title: "Transfer: KITTI-format-trained models on the nuScenes-format set (top 40, unaltered clouds)"
+    runs: [pp_all, pp_few, 3d_all, 3d_few, cam3d_all, cam3d_few, cam_all, cam_few]
+    overrides: [eval.layers=null, eval.topk=40]
+    transfer: true
+# A hand-written discussion of the results, included in the report when the file exists.
+discussion: docs/results/discussion.md

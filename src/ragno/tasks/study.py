@@ -1,0 +1,317 @@
+"""``ragno study``: the paper's experiments end to end at one scale, resumable, then the report.
+
+Steps (``conf/study/<name>.yaml`` defines the runs and evaluations):
+
+1. the nuScenes-format transfer set (``ragno data synth format=nuscenes``); the KITTI-format
+   train / val set is the ``data=synthetic`` cache under ``<out>/data``, made by the first training;
+2. one ``ragno train`` per run into ``<out>/runs/<name>`` (``ckpt_path=last``: a killed run goes on
+   from its last checkpoint); done when its ``metrics.json`` exists;
+3. one ``ragno eval`` per evaluation into ``<out>/evals/<name>``; done when its ``eval.json`` is newer
+   than every checkpoint it compares;
+4. the report: ``<report>/README.md`` with every evaluation's table, its figure beside it, the
+   commands, versions, seeds, run times, and the paper's findings checked against the numbers.
+
+Each step is its own ``python -m ragno.cli`` process (a clean Hydra state, a log file beside its
+output); a rerun skips what is done (``force=true`` redoes everything).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from omegaconf import DictConfig, OmegaConf
+
+from ragno.console import wide_console
+from ragno.data.errors import DataError
+from ragno.tasks.train import write_json
+
+TIMES = "times.json"
+
+
+@dataclass
+class Step:
+    """One ``ragno`` command of the study."""
+
+    name: str
+    kind: str  # "synth" | "train" | "eval"
+    args: list[str]
+    out: Path
+    done: Callable[[], bool]
+    log: Path = field(default=Path())
+
+    @property
+    def command(self) -> str:
+        return "ragno " + " ".join(shlex.quote(a) for a in self.args)
+
+
+def _list(node: Any) -> list[str]:
+    return [str(v) for v in (OmegaConf.to_container(node, resolve=True) if node is not None else [])]
+
+
+def _hydra_list(paths: Sequence[Path]) -> str:
+    return "[" + ",".join(f'"{p}"' for p in paths) + "]"
+
+
+def _mtime(p: Path) -> float:
+    return p.stat().st_mtime if p.exists() else math.inf
+
+
+def plan(cfg: DictConfig) -> list[Step]:
+    """The study's steps in order (nothing runs here)."""
+    s = cfg.study
+    out = Path(str(cfg.out)).expanduser().resolve()
+    data = [*_list(s.data), f"data.root={out / 'data' / 'synthetic'}"]
+    steps: list[Step] = []
+
+    t = s.transfer
+    nus = out / "data" / "nuscenes"
+    sim = [f"sim.{k}={v}" for k, v in (OmegaConf.to_container(t.sim, resolve=True) if t.get("sim") else {}).items()]
+    steps.append(Step(
+        "transfer data", "synth",
+        ["data", "synth", f"out={nus}", "format=nuscenes", f"frames={t.frames}", f"sensor={t.sensor}", f"seed={t.seed}",
+         f"val_fraction={t.val_fraction}", f"nuscenes.frames_per_scene={t.frames_per_scene}", *sim],
+        nus, lambda: (nus / "ragno_synth.json").is_file() and json.loads((nus / "ragno_synth.json").read_text()).get("complete", False),
+    ))
+
+    runs = OmegaConf.to_container(s.runs, resolve=True)
+    for name, overrides in runs.items():
+        d = out / "runs" / name
+        steps.append(Step(
+            name, "train",
+            ["train", *data, *_list(s.train), *map(str, overrides), f"hydra.run.dir={d}", "ckpt_path=last",
+             "trainer.enable_progress_bar=false"],
+            d, (lambda d=d: (d / "metrics.json").is_file()),
+        ))
+
+    for name, ev in OmegaConf.to_container(s.evals, resolve=True).items():
+        unknown = [r for r in ev["runs"] if r not in runs]
+        if unknown:
+            raise DataError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
+        ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in ev["runs"]]
+        d = out / "evals" / name
+        if ev.get("transfer"):
+            where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
+        else:
+            where = data
+        steps.append(Step(
+            name, "eval",
+            ["eval", f"ckpt={_hydra_list(ckpts)}", *where, *map(str, ev.get("overrides", [])), f"hydra.run.dir={d}"],
+            d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
+        ))
+    for st in steps:
+        st.log = st.out.parent / f"{st.out.name}.log" if st.kind != "synth" else out / "data" / "nuscenes.log"
+    return steps
+
+
+def run_step(step: Step) -> float:
+    """Run one step as its own process, output to its log; returns its seconds.
+
+    Raises:
+        DataError: the step failed (naming its log).
+    """
+    step.log.parent.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with open(step.log, "w") as log:
+        log.write(f"$ {step.command}\n")
+        log.flush()
+        rc = subprocess.call([sys.executable, "-m", "ragno.cli", *step.args],
+                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    seconds = time.perf_counter() - start
+    if rc != 0:
+        tail = step.log.read_text().strip().splitlines()[-5:]
+        raise DataError(f"study step '{step.name}' ({step.kind}) failed with exit code {rc}; log {step.log}:\n  " + "\n  ".join(tail))
+    return seconds
+
+
+def run(cfg: DictConfig) -> Path:
+    """Entry point of ``ragno study``: runs what is not done yet, then writes the report."""
+    out = Path(str(cfg.out)).expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    steps = plan(cfg)
+    times_path = out / TIMES
+    times = json.loads(times_path.read_text()) if times_path.is_file() else {}
+    console = wide_console()
+    for i, step in enumerate(steps, 1):
+        key = f"{step.kind}/{step.name}"
+        if step.done() and not cfg.force:
+            console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: done, kept ({step.out})")
+            continue
+        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: running (log {step.log})")
+        times[key] = {"seconds": run_step(step), "command": step.command}
+        write_json(times_path, times)
+        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {times[key]['seconds'] / 60:.1f} min")
+    report = Path(str(cfg.report)).expanduser() if cfg.report else out / "report"
+    path = write_report(cfg, steps, times, report)
+    console.print(f"study {cfg.study.name}: report {path}")
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None or v != v else f"{100 * v:.1f}"
+
+
+def markdown_table(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> str:
+    """The eval rows as a markdown table, one block per layer count (or camera), best values in bold."""
+    head = ["layers" if by == "layers" else "camera", "model", *classes, "mAP"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys: list[Any] = []
+    for r in rows:
+        if r[by] not in keys:
+            keys.append(r[by])
+    for k in keys:
+        block = [r for r in rows if r[by] == k]
+        cols = [[r["ap"][c] for r in block] for c in classes] + [[r["mAP"] for r in block]]
+        best = [max((v for v in col if v == v), default=None) for col in cols]
+        # Bold the best of a column only where the models differ.
+        differ = [len({round(v, 6) for v in col if v == v}) > 1 for col in cols]
+        for i, r in enumerate(block):
+            cells = [("all" if k is None else str(k)) if i == 0 else "", r["model"]]
+            for j, col in enumerate(cols):
+                text = _pct(col[i])
+                cells.append(f"**{text}**" if differ[j] and col[i] == best[j] else text)
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _ap(rows: Sequence[dict], model_prefix: str, layers: int | None, key: str = "mAP") -> float | None:
+    for r in rows:
+        if r["model"].split(" ")[0] == model_prefix and r["layers"] == layers:
+            return r["mAP"] if key == "mAP" else r["ap"].get(key)
+    return None
+
+
+def findings(evals: dict[str, dict]) -> list[str]:
+    """The paper's findings, each checked against this study's numbers (holds / does not hold)."""
+    out: list[str] = []
+
+    def verdict(ok: bool | None) -> str:
+        return "not measured" if ok is None else ("holds" if ok else "does not hold")
+
+    pres = evals.get("presets")
+    if pres:
+        rows = pres["rows"]
+        low = min((r["layers"] for r in rows if r["layers"] is not None), default=None)
+        pairs = []
+        for base in ("PP", "3D", "Cam3D", "Cam"):
+            a, f = _ap(rows, f"{base}_all", low), _ap(rows, f"{base}_few", low)
+            if a is not None and f is not None:
+                pairs.append((base, a, f))
+        ok = None if not pairs else all(f > a for _, a, f in pairs)
+        detail = ", ".join(f"{b}: {_pct(f)} vs {_pct(a)}" for b, a, f in pairs)
+        out.append(f"_few beats _all at {low} test layers (mAP, few vs all): {verdict(ok)} ({detail})")
+        top = max((r["layers"] for r in rows if r["layers"] is not None), default=None)
+        drops = {}
+        for r in rows:
+            if r["layers"] == low:
+                hi = _ap(rows, r["model"].split(" ")[0], top)
+                if hi is not None and hi == hi and r["mAP"] == r["mAP"]:
+                    drops[r["model"]] = hi - r["mAP"]
+        if drops:
+            image = {m: d for m, d in drops.items() if m.startswith("Cam")}
+            other = {m: d for m, d in drops.items() if not m.startswith("Cam")}
+            ok = None if not image or not other else sum(image.values()) / len(image) < sum(other.values()) / len(other)
+            detail = ", ".join(f"{m} {100 * d:+.1f}" for m, d in sorted(drops.items(), key=lambda x: x[1]))
+            out.append(f"the image-based models (Cam, Cam3D) lose the least mAP from {top} to {low} layers: {verdict(ok)} "
+                       f"(mean loss image {100 * sum(image.values()) / max(len(image), 1):.1f} vs others "
+                       f"{100 * sum(other.values()) / max(len(other), 1):.1f} points; per model: {detail})")
+    merge = evals.get("merge")
+    if merge:
+        rows = merge["rows"]
+        soft = [r for r in rows if "merge=softmax" in r["model"]]
+        mx = [r for r in rows if "merge=max" in r["model"]]
+        small = [c for c in merge["classes"] if c != "Car"]
+        if soft and mx:
+            s_mean = sum(r["ap"][c] for r in soft for c in small) / (len(soft) * len(small))
+            m_mean = sum(r["ap"][c] for r in mx for c in small) / (len(mx) * len(small))
+            out.append(f"softmax beats max on the small classes ({', '.join(small)}; mean AP over all test layers): "
+                       f"{verdict(s_mean > m_mean)} ({_pct(s_mean)} vs {_pct(m_mean)})")
+    trim = evals.get("trim")
+    if trim:
+        rows = trim["rows"]
+        low = min((r["layers"] for r in rows if r["layers"] is not None), default=None)
+        lay = [r["mAP"] for r in rows if r["layers"] == low and "trim=layers" in r["model"]]
+        uni = [r["mAP"] for r in rows if r["layers"] == low and "trim=uniform" in r["model"]]
+        if lay and uni:
+            out.append(f"layer trimming beats uniform trimming at {low} test layers (mAP): {verdict(lay[0] > uni[0])} "
+                       f"({_pct(lay[0])} vs {_pct(uni[0])})")
+    return out
+
+
+def _versions() -> dict[str, str]:
+    import lightning
+    import torch
+
+    import ragno
+
+    return {"ragno": ragno.__version__, "torch": torch.__version__, "lightning": lightning.__version__,
+            "python": platform.python_version(), "machine": f"{platform.machine()}, {platform.processor() or '?'}, "
+            f"{__import__('os').cpu_count()} CPU(s)"}
+
+
+def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], report: Path) -> Path:
+    """``report/README.md`` and one figure per evaluation (copied from its run directory)."""
+    report.mkdir(parents=True, exist_ok=True)
+    s = cfg.study
+    evals: dict[str, dict] = {}
+    parts = [f"# ragno study `{s.name}`: R-AGNO-RPN and PointPillars by number of laser layers", ""]
+    parts += [
+        "Written by `ragno study` (do not edit by hand: rerun it). Every number below comes from the "
+        "evaluation files of this run; the commands reproduce them.", "",
+        "## Scale and data", "",
+        f"- training overrides of every run: `{' '.join(_list(s.train))}`",
+        f"- KITTI-format data (train and val): `{' '.join(_list(s.data))}`",
+        f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}",
+        f"- versions: {_versions()}", "",
+    ]
+    for st in steps:
+        if st.kind != "eval":
+            continue
+        f = st.out / "eval.json"
+        if not f.is_file():
+            continue
+        ev = json.loads(f.read_text())
+        evals[st.name] = ev
+        title = s.evals[st.name].get("title", st.name)
+        parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`:", ""]
+        parts += [markdown_table(ev["rows"], ev["classes"]), ""]
+        if ev.get("camera_rows"):
+            parts += ["Per camera:", "", markdown_table(ev["camera_rows"], ev["classes"], by="camera"), ""]
+        png = st.out / "eval.png"
+        if png.is_file():
+            shutil.copyfile(png, report / f"{st.name}.png")
+            parts += [f"![{title}]({st.name}.png)", ""]
+    parts += ["## The paper's findings, checked", "",
+              "Each line compares this study's numbers the way the paper states the finding (strictly: a tie does not hold).", ""]
+    parts += [f"- {line}" for line in findings(evals)] or ["- (no evaluation yet)"]
+    discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None
+    if discussion is not None and discussion.is_file():
+        parts += ["", "## Discussion", "", discussion.read_text().strip(), ""]
+    parts += ["", "## Commands and run times", "", "```", f"ragno study study={s.name} out={cfg.out}", "```", "",
+              "| step | minutes | command |", "|---|---|---|"]
+    for st in steps:
+        t = times.get(f"{st.kind}/{st.name}")
+        mins = f"{t['seconds'] / 60:.1f}" if t else "-"
+        parts.append(f"| {st.kind} {st.name} | {mins} | `{st.command}` |")
+    total = sum(t["seconds"] for t in times.values())
+    parts += ["", f"Total: {total / 60:.1f} min.", ""]
+    path = report / "README.md"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(parts))
+    tmp.replace(path)
+    write_json(report / "study.json", {"study": OmegaConf.to_container(s, resolve=True), "times": times,
+                                       "findings": findings(evals), "versions": _versions()})
+    return path

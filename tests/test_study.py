@@ -1,0 +1,75 @@
+"""``ragno study``: the plan of the paper_cpu study, the findings checks, and the tiny study end to end
+(datasets, trainings, evaluations, report), resumed without redoing anything."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_module
+
+from ragno.cli import main
+from ragno.tasks.study import findings, markdown_table, plan
+
+
+def _cfg(*overrides: str):
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        return compose("study", overrides=list(overrides))
+
+
+def test_paper_study_plan_has_every_preset_ablation_and_evaluation(tmp_path: Path) -> None:
+    steps = plan(_cfg(f"out={tmp_path}"))
+    trains = {s.name: s for s in steps if s.kind == "train"}
+    presets = {"cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few", "pp_all", "pp_few"}
+    assert presets <= set(trains) and len(trains) == 11
+    for s in trains.values():  # one scale and seed for every model
+        assert "scale=cpu" in s.args and "seed=0" in s.args and "ckpt_path=last" in s.args
+    assert "merge=max" in trains["cam_few_merge_max"].args and "trim=uniform" in trains["cam_few_trim_uniform"].args
+    evals = {s.name: s for s in steps if s.kind == "eval"}
+    assert set(evals) == {"presets", "merge", "trim", "fusion", "transfer"}
+    assert "data=nuscenes" in evals["transfer"].args and "eval.topk=40" in evals["transfer"].args
+    assert steps[0].kind == "synth" and "format=nuscenes" in steps[0].args and "sensor=hdl32" in steps[0].args
+    assert not any(s.done() for s in steps)
+
+
+def _row(model: str, layers: int, m: float, ped: float = 0.0) -> dict:
+    return {"model": model, "layers": layers, "mAP": m, "ap": {"Car": m, "Pedestrian": ped, "Cyclist": 0.0}}
+
+
+def test_findings_compare_the_numbers_strictly() -> None:
+    presets = {"rows": [
+        _row("Cam_few", 64, 0.8), _row("Cam_few", 8, 0.7), _row("Cam_all", 64, 0.8), _row("Cam_all", 8, 0.6),
+        _row("3D_few", 64, 0.7), _row("3D_few", 8, 0.5), _row("3D_all", 64, 0.7), _row("3D_all", 8, 0.5),
+    ], "classes": ["Car", "Pedestrian", "Cyclist"]}
+    lines = findings({"presets": presets})
+    assert lines[0].startswith("_few beats _all at 8 test layers") and "does not hold" in lines[0]  # 3D: a tie
+    assert "lose the least" in lines[1] and "holds" in lines[1] and "does not" not in lines[1]  # 15 vs 20 points
+    merge = {"rows": [_row("Cam_few merge=softmax", 8, 0.5, ped=0.4), _row("Cam_few merge=max", 8, 0.5, ped=0.2)],
+             "classes": ["Car", "Pedestrian", "Cyclist"]}
+    assert "softmax beats max" in findings({"merge": merge})[0] and "holds" in findings({"merge": merge})[0]
+    table = markdown_table(presets["rows"][:4], ["Car", "Pedestrian", "Cyclist"])
+    assert "| 8 |  | Cam_few | **70.0** |" not in table and "| 8 | Cam_few | **70.0** | 0.0 | 0.0 | **70.0** |" in table
+
+
+@pytest.mark.slow
+def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
+    out, report = tmp_path / "study", tmp_path / "report"
+    assert main(["study", "study=tiny", f"out={out}", f"report={report}"]) == 0
+    text = (report / "README.md").read_text()
+    ev = json.loads((out / "evals" / "presets" / "eval.json").read_text())
+    assert [r["model"] for r in ev["rows"]] == ["3D_all", "Cam_few", "3D_all", "Cam_few"]
+    for r in ev["rows"]:  # every number of the table is in the report
+        assert f"| {r['model']} | {100 * r['ap']['Car']:.1f}" in text or f"| {r['model']} | **{100 * r['ap']['Car']:.1f}**" in text
+    assert (report / "presets.png").is_file() and "![" in text and "## The paper's findings, checked" in text
+    transfer = json.loads((out / "evals" / "transfer" / "eval.json").read_text())
+    assert transfer["data"] == "nuscenes" and transfer["camera_rows"]
+    times = json.loads((out / "times.json").read_text())
+    assert set(times) == {"synth/transfer data", "train/cam_few", "train/3d_all", "eval/presets", "eval/transfer"}
+
+    mtimes = {p: p.stat().st_mtime for p in out.glob("runs/*/checkpoints/last.ckpt")}
+    start = time.perf_counter()
+    assert main(["study", "study=tiny", f"out={out}", f"report={report}"]) == 0
+    assert time.perf_counter() - start < 30  # nothing redone
+    assert {p: p.stat().st_mtime for p in mtimes} == mtimes
