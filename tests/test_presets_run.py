@@ -9,7 +9,7 @@ from hydra import compose, initialize_config_module
 
 from ragno.tasks.train import run
 
-PRESETS = ["cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few"]
+PRESETS = ["cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few", "pp_all", "pp_few"]
 # Small synthetic frames (a 310 x 94 KITTI camera, coarser azimuth step) generated once per session.
 SIM = ["sim.image_width=310", "sim.image_height=94", "sim.azimuth_res_deg=0.5"]
 

@@ -10,8 +10,12 @@ from torch import nn
 
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
+from ragno.data.grid import BEVGrid
 from ragno.models.rpn import RAGNORPN, check_combination
 from ragno.module import RPNModule
+
+#: ``optim.schedule`` choices (``RPNModule.configure_optimizers``); null: ``optim.one_cycle`` decides.
+SCHEDULES = ("one_cycle", "step", "constant")
 
 
 def _component(node: DictConfig | None, **kwargs: Any) -> nn.Module | None:
@@ -30,21 +34,60 @@ def _merge_op(cfg: DictConfig) -> Any:
     return instantiate(op) if isinstance(op, DictConfig) else str(op)
 
 
-def build_network(cfg: DictConfig) -> RAGNORPN:
-    """backbone + encoder + fusion + merge of the config, with matching channels.
+def _arch(cfg: DictConfig) -> DictConfig | None:
+    """The ``arch`` node when it names another network (``_target_``), else None (R-AGNO-RPN; also
+    checkpoints written before the ``arch`` group existed)."""
+    node = cfg.get("arch")
+    return node if isinstance(node, DictConfig) and node.get("_target_") is not None else None
+
+
+def _encoder(cfg: DictConfig, grid: BEVGrid, name: str) -> nn.Module | None:
+    encoder = _component(cfg.encoder, grid=grid)
+    if getattr(encoder, "needs_grouped_points", False) and cfg.voxel.get("max_group") is None:
+        raise DataError(f"encoder={name} needs each voxel's raw points: set voxel.max_group (e.g. voxel.max_group=32)")
+    return encoder
+
+
+def build_anchor_network(cfg: DictConfig) -> nn.Module:
+    """The network of ``cfg.arch`` (e.g. ``arch=pointpillars``) on the config's encoder and grid.
+
+    Raises:
+        DataError: an image backbone or a fusion is chosen (the anchor networks are LiDAR-only), or
+            there is no LiDAR encoder.
+    """
+    arch = _arch(cfg)
+    assert arch is not None
+    names = {g: cfg[g].get("name", "?") if cfg.get(g) is not None else "none" for g in ("backbone", "encoder", "fusion")}
+    which = arch.get("name", "?")
+    if names["backbone"] not in ("none", None):
+        raise DataError(
+            f"arch={which} is LiDAR-only: backbone={names['backbone']} would not be used; set backbone=none (model=pp_all does)"
+        )
+    if names["fusion"] not in ("none", None):
+        raise DataError(f"arch={which} has no fusion: fusion={names['fusion']} would not be used; set fusion=none (model=pp_all does)")
+    if names["encoder"] in ("none", None):
+        raise DataError(f"arch={which} needs a LiDAR voxel encoder: set encoder=pfn (model=pp_all does) or encoder=ndt")
+    grid = grid_from_config(cfg)
+    encoder = _encoder(cfg, grid, names["encoder"])
+    return _component(arch, encoder=encoder, grid=grid, classes=list(cfg.data.classes))
+
+
+def build_network(cfg: DictConfig) -> nn.Module:
+    """The network of the config: ``arch`` (``arch=pointpillars``) when it has a ``_target_``, else
+    R-AGNO-RPN from backbone + encoder + fusion + merge, with matching channels.
 
     Raises:
         DataError: a combination that cannot work, naming the options.
     """
+    if _arch(cfg) is not None:
+        return build_anchor_network(cfg)
     names = {g: cfg[g].get("name", "?") for g in ("backbone", "encoder", "fusion")}
     modality = cfg.net.get("modality") if names["fusion"] == "none" else None
     check_combination(names["backbone"], names["encoder"], names["fusion"], modality)
     grid = grid_from_config(cfg)
     merge = _merge_op(cfg)
     backbone = _component(cfg.backbone, merge=merge)
-    encoder = _component(cfg.encoder, grid=grid)
-    if getattr(encoder, "needs_grouped_points", False) and cfg.voxel.get("max_group") is None:
-        raise DataError(f"encoder={names['encoder']} needs each voxel's raw points: set voxel.max_group (e.g. voxel.max_group=32)")
+    encoder = _encoder(cfg, grid, names["encoder"])
     fusion = _component(
         cfg.fusion,
         image_channels=getattr(backbone, "out_channels", 0),
@@ -61,10 +104,13 @@ def build_module(cfg: DictConfig) -> RPNModule:
     from ragno.metrics import BEVAveragePrecision
 
     classes = tuple(cfg.data.classes)
+    network = build_network(cfg)
+    loss = instantiate(cfg.loss)
+    _check_loss(network, loss, cfg)
     module = RPNModule(
-        build_network(cfg),
+        network,
         grid_from_config(cfg),
-        loss=instantiate(cfg.loss),
+        loss=loss,
         metric=lambda: BEVAveragePrecision(classes=classes),
         classes=classes,
         top_k=int(cfg.top_k),
@@ -73,5 +119,29 @@ def build_module(cfg: DictConfig) -> RPNModule:
         one_cycle=bool(cfg.optim.one_cycle),
         pct_start=float(cfg.optim.pct_start),
     )
+    optim = cfg.optim
+    schedule = optim.get("schedule")
+    if schedule is not None and str(schedule) not in SCHEDULES:
+        raise DataError(f"optim.schedule must be one of {', '.join(SCHEDULES)} (or null: optim.one_cycle decides), got {schedule!r}")
+    # Set after construction: RPNModule.configure_optimizers reads them (None = optim.one_cycle's choice).
+    module.schedule = None if schedule is None else str(schedule)
+    module.step_epochs = int(optim.get("step_epochs", 15))
+    module.gamma = float(optim.get("gamma", 0.8))
+    if module.step_epochs < 1 or not 0.0 < module.gamma <= 1.0:
+        raise DataError(f"optim.step_epochs must be >= 1 and optim.gamma in (0, 1], got {module.step_epochs}, {module.gamma}")
     module.run_config = OmegaConf.to_container(cfg, resolve=True)
     return module
+
+
+def _check_loss(network: nn.Module, loss: nn.Module, cfg: DictConfig) -> None:
+    """Stop an anchor network with a heatmap loss (or the reverse), naming the options."""
+    from ragno.models.pointpillars import AnchorLoss, PointPillars
+
+    target = cfg.loss.get("_target_", "?")
+    if isinstance(network, PointPillars) and not isinstance(loss, AnchorLoss):
+        raise DataError(
+            f"arch=pointpillars trains with loss._target_=ragno.models.pointpillars.AnchorLoss, got {target} "
+            "(model=pp_all / pp_few set it)"
+        )
+    if isinstance(network, RAGNORPN) and isinstance(loss, AnchorLoss):
+        raise DataError(f"loss._target_={target} needs an anchor network (arch=pointpillars), but arch builds R-AGNO-RPN")

@@ -137,9 +137,22 @@ class RPNModule(L.LightningModule):
             checkpoint["ragno"] = {"config": self.run_config, "version": ragno.__version__}
 
     def configure_optimizers(self):
+        """Adam and its learning-rate schedule.
+
+        ``schedule`` (set by ``ragno.build.build_module`` from ``optim.schedule``; None, the default,
+        follows ``one_cycle``): "one_cycle" (max lr ``lr``, stepped every batch), "constant", or "step"
+        (PointPillars': ``lr`` times ``gamma`` every ``step_epochs`` epochs, stepped every epoch).
+        """
         opt = torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
-        if not self.one_cycle:
+        schedule = getattr(self, "schedule", None) or ("one_cycle" if self.one_cycle else "constant")
+        if schedule == "constant":
             return opt
+        if schedule == "step":
+            every, gamma = int(getattr(self, "step_epochs", 15)), float(getattr(self, "gamma", 0.8))
+            step = torch.optim.lr_scheduler.StepLR(opt, step_size=every, gamma=gamma)
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": step, "interval": "epoch"}}
+        if schedule != "one_cycle":
+            raise ValueError(f"unknown learning-rate schedule {schedule!r} (one_cycle, step, constant)")
         total = int(self.trainer.estimated_stepping_batches)
         sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.lr, total_steps=max(total, 1), pct_start=self.pct_start)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

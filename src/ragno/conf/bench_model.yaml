@@ -1,15 +1,14 @@
-# ragno bench model [model=cam3d_few ...]: parameters, forward and forward+backward time per
-# sample at the paper's scale (crop 256 x 256 + grid 800 x 800) and full-frame inference
-# (1242 x 375 image + 800 x 800 grid), on random voxels. Any train override applies.
+# ragno bench model [model=cam3d_few ...]: parameters, layer shapes, forward and forward+backward
+# time per sample at the paper's scale (crop 256 x 256 + grid 800 x 800; PointPillars: its 0.16 m
+# pillars) and full-frame inference (1242 x 375 image + the grid), on random voxels. Any train
+# override applies. compare=[cam_few]: the same for those presets, and a table of full-frame
+# times with their ratio (ragno bench model model=pp_all compare=[cam_few]).
 defaults:
   - train
   - _self_
+  - override scale: paper   # the paper's grid and width (R-AGNO: 800 x 800, PP: 0.16 m pillars) unless scale=...
   - override hydra/job_logging: stdout
 
-voxel:
-  cell: 0.0625         # the paper's grid (800 x 800) unless overridden
-net:
-  width: 64
 bench:
   device: cpu          # cpu | cuda
   threads: 1           # CPU threads (null = torch's default)
@@ -19,6 +18,9 @@ bench:
   crop: [256, 256]     # training sample (H, W)
   full: [375, 1242]    # full frame (H, W)
   repeats: 3
+  layers: true         # print each module's output shape and parameters (full-frame sample)
+  layer_depth: 3       # modules up to this many levels deep
+compare: null          # other presets to time with the same overrides, e.g. [cam_few]
 
 hydra:
   run:

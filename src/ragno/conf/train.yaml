@@ -11,9 +11,11 @@ defaults:
   - fusion: none
   - merge: softmax
   - trainer: default
+  - arch: rpn         # the network: rpn (R-AGNO-RPN from the groups above) | pointpillars (model=pp_all sets it)
   - _self_            # before the preset and the scale, so that they set preset, net, optim, trainer
   - model: cam_few
   - scale: ${data}
+  - optional arch/scale@_global_: ${arch}_${oc.select:scale,${data}}  # an arch's own recipe at a scale (conf/arch/scale/)
   - override hydra/help: ragno
 
 preset: Cam_few       # set by model=...
@@ -26,6 +28,9 @@ optim:
   weight_decay: 0.0
   one_cycle: true
   pct_start: 0.3
+  schedule: null      # one_cycle | step | constant; null: one_cycle (optim.one_cycle=true) or constant
+  step_epochs: 15     # schedule=step: lr *= gamma every step_epochs epochs (PointPillars: 0.8 every 15)
+  gamma: 0.8
 loss:
   _target_: ragno.models.losses.RPNLoss
   cls_weight: 1.0

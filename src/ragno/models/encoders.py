@@ -99,3 +99,27 @@ class NoEncoder(nn.Module):
 
     def forward(self, batch: Batch) -> Tensor:
         return batch.voxel_features.new_zeros(batch.voxel_features.shape[0], 0)
+
+
+def grouped_points(batch: Batch, encoder: str) -> tuple[Tensor, Tensor]:
+    """The batch's raw points per voxel, checked: (Tensor[V, K, 4], Tensor[V, K] bool mask).
+
+    For point-based encoders (PFN, plugins); ``encoder`` names the choice in messages.
+
+    Raises:
+        DataError: the batch has none (``voxel.max_group`` not set) or their shapes do not match the voxels.
+    """
+    pts, mask = batch.grouped_points, batch.grouped_mask
+    if pts is None or mask is None:
+        raise DataError(
+            f"encoder={encoder} needs each voxel's raw points, but the batch has none: "
+            "set voxel.max_group (e.g. voxel.max_group=32) so that the voxelizer keeps them"
+        )
+    v = batch.voxel_coords.shape[0]
+    if pts.ndim != 3 or pts.shape[0] != v or pts.shape[2] != 4 or mask.shape != pts.shape[:2]:
+        raise DataError(
+            f"encoder={encoder}: grouped_points must be [V={v}, K, 4] with grouped_mask [V, K], "
+            f"got {tuple(pts.shape)} and {tuple(mask.shape)}"
+        )
+    return pts, mask
+

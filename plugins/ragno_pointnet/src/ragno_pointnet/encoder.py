@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.models.encoders import grouped_points
 from ragno.models.mlp import VoxelMLP
 from ragno.structures import Batch
 
@@ -93,23 +94,12 @@ class PointNetEncoder(nn.Module):
             DataError: the batch has no grouped points (``voxel.max_group`` not set) or they do not
                 match the voxels.
         """
-        pts, mask = batch.grouped_points, batch.grouped_mask
-        if pts is None or mask is None:
-            raise DataError(
-                "encoder=pointnet needs each voxel's raw points, but the batch has none: "
-                "set voxel.max_group (e.g. voxel.max_group=32) so that the voxelizer keeps them"
-            )
-        v = batch.voxel_coords.shape[0]
-        if pts.ndim != 3 or pts.shape[0] != v or pts.shape[2] != 4 or mask.shape != pts.shape[:2]:
-            raise DataError(
-                f"encoder=pointnet: grouped_points must be [V={v}, K, 4] with grouped_mask [V, K], "
-                f"got {tuple(pts.shape)} and {tuple(mask.shape)}"
-            )
+        pts, mask = grouped_points(batch, "pointnet")
         x = point_inputs(pts, mask, batch.voxel_coords, self.grid, self.z_offset, self.z_scale)  # [V, K, 9]
         mask = mask.to(torch.bool)
         feats = self.shared(x[mask])  # [N valid, hidden], >= 0 (last ReLU)
         # Max over each voxel's valid points: padded slots hold 0, which never exceeds a ReLU output,
         # and a voxel without kept points (not produced by the voxelizer) gets 0.
-        dense = feats.new_zeros(v, pts.shape[1], self.hidden)
+        dense = feats.new_zeros(pts.shape[0], pts.shape[1], self.hidden)
         dense[mask] = feats
         return self.out(dense.amax(dim=1))

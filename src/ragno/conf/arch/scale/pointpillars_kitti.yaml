@@ -1,0 +1,4 @@
+# @package _global_
+# data=kitti trains PointPillars at the paper's scale unless scale=... says otherwise.
+defaults:
+  - pointpillars_paper
