@@ -10,7 +10,7 @@ import pytest
 
 def real_data_root() -> Path | None:
     root = os.environ.get("RAGNO_REAL_DATA")
-    return Path(root) if root else None
+    return Path(root).resolve() if root else None  # absolute: tests run commands in other folders
 
 
 @pytest.fixture(scope="session")

@@ -25,6 +25,7 @@ eval:
   batch_size: 1
   num_workers: ${data.loader.num_workers}
   device: auto       # auto (cuda if available) | cpu | cuda | cuda:N
+  threads: auto      # CPU: torch intra-op threads; auto = the cores left by eval.num_workers; null = PyTorch's
   precision: "32"    # 32 | bf16 | 16 (autocast)
 
 hydra:

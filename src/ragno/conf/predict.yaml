@@ -18,6 +18,7 @@ top_k: null          # proposals per frame; null = the checkpoint's (20 on KITTI
 min_score: 0.0       # write only proposals scoring at least this
 viz: false           # also viz/<frame>.png: image with the proposal cuboids above a BEV
 device: auto         # auto (cuda if available) | cpu | cuda | cuda:N
+threads: auto        # CPU: torch intra-op threads; auto = the cores left by num_workers; null = PyTorch's
 precision: "32"      # 32 | bf16 | 16 (autocast)
 batch_size: 1
 num_workers: ${data.loader.num_workers}

@@ -40,6 +40,8 @@ seed: 0
 ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);
                       # `last`: this run dir's checkpoints/last.ckpt (with hydra.run.dir=<the run's dir>)
 checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)
+threads: auto         # CPU runs: torch intra-op threads; auto = the cores left by data.loader.num_workers
+                      # (oversubscribed cores slow training many times over); null = PyTorch's default
 channels_last: false  # convert the model to torch.channels_last memory format
 
 hydra:

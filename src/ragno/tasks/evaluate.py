@@ -36,6 +36,7 @@ from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load
 from ragno.metrics import BEVAveragePrecision
 from ragno.module import boxes_on_grid
 from ragno.tasks.train import run_dir, write_json
+from ragno.threads import apply_cpu_threads
 
 #: The paper's test layer counts for a 64-layer sensor, as fractions of the sensor's layers.
 PAPER_LAYERS = (64, 48, 32, 24, 16, 8)
@@ -278,6 +279,8 @@ def run(cfg: DictConfig) -> EvalReport:
     e = cfg.eval
     classes = tuple(cfg.data.classes)
     device = resolve_device(str(e.device), "eval.device")
+    if device.type == "cpu":
+        apply_cpu_threads(e.get("threads", "auto"), int(e.num_workers), "eval.threads")
     paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
     models = [load_model(p, device) for p in paths]
     _check_classes(models, classes)

@@ -45,6 +45,7 @@ from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load
 from ragno.models.decode import Proposals
 from ragno.structures import IGNORE, Boxes, ProcessedSample
 from ragno.tasks.train import run_dir
+from ragno.threads import apply_cpu_threads
 
 PRECISIONS = ("32", "bf16", "16")
 
@@ -180,6 +181,8 @@ def run(cfg: DictConfig) -> PredictReport:
     _check_options(cfg)
     out = run_dir(cfg)
     device = resolve_device(str(cfg.device), "device")
+    if device.type == "cpu":
+        apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.num_workers))
     model = load_one_model(cfg, device)
     classes = tuple(model.classes)
     height_prior = OmegaConf.to_container(cfg.height, resolve=True)

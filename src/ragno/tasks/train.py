@@ -32,6 +32,7 @@ from ragno.build import build_module
 from ragno.console import wide_console
 from ragno.data.build import build_datamodule
 from ragno.data.errors import DataError
+from ragno.threads import apply_cpu_threads
 
 # Strategies whose launcher re-runs the command line once per extra local rank.
 SUBPROCESS_STRATEGIES = (
@@ -187,6 +188,11 @@ def metrics_table(metrics: dict[str, float], classes: tuple[str, ...], title: st
     return table
 
 
+def _on_cpu(cfg: DictConfig) -> bool:
+    acc = str(cfg.trainer.get("accelerator", "auto"))
+    return acc == "cpu" or (acc == "auto" and not torch.cuda.is_available())
+
+
 def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, float]:
     """Entry point of ``ragno train``: returns (and writes to metrics.json) the final metrics.
 
@@ -196,6 +202,8 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     check_multirun_ddp(cfg)
     ckpt_path = resolve_ckpt_path(cfg, out)
     L.seed_everything(int(cfg.seed), workers=True)
+    if _on_cpu(cfg):
+        apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.data.loader.num_workers))
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
     if cfg.get("channels_last", False):
