@@ -1,4 +1,4 @@
-"""Targets, decode and the metric line up (the AP-floor training test is still to come).
+"""Targets, decode and the metric line up, and R-AGNO-RPN learns: a few minutes of training beat an AP floor.
 
 * Decoding the target maps themselves (heatmap as logits, the regression targets) through
   ``decode`` and ``BEVAveragePrecision`` must give AP = 1 for every class present: every object
@@ -8,13 +8,18 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import lightning as L
 import pytest
 import torch
+from conftest import tiny_data_overrides
 from hydra import compose, initialize_config_module
 
-from ragno.data.build import build_dataset, grid_from_config
+from ragno.build import build_module
+from ragno.cli import main
+from ragno.data.build import build_datamodule, build_dataset, grid_from_config
 from ragno.data.collate import collate
 from ragno.metrics import BEVAveragePrecision
 from ragno.models.decode import decode
@@ -64,3 +69,29 @@ def test_decoded_targets_give_ap_one_on_synthetic(tmp_path: Path, monkeypatch: p
     monkeypatch.setenv("RAGNO_CACHE", str(tmp_path))
     cfg = _compose(["data.frames=6", "data.val_fraction=0.5", "data.workers=1", "data.loader.num_workers=0"])
     _all_present_one(_target_ap(cfg, "val"))
+
+
+# R-AGNO-RPN (3D_all, the CPU scale) on 48 small synthetic frames (36 train, 12 val), 30 epochs of 9
+# steps, one thread: about 2.5 minutes. Measured validation AP Car / mAP: seed 0 13.4 % / 5.3 %,
+# seed 1 1.2 % / 0.4 %; the untrained network scores 0. The heatmap network starts learning late
+# (PointPillars' anchors learn in far fewer steps, tests/test_pointpillars_train.py), so the floor sits
+# below the slower seed: it proves learning, not a level of accuracy.
+RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.005, 0.001
+RAGNO_RUN = ["model=3d_all", "threads=1", "trainer.max_epochs=30", "trainer.check_val_every_n_epoch=30"]
+
+
+@pytest.mark.slow
+def test_a_few_minutes_of_training_beat_an_ap_floor(tmp_path: Path) -> None:
+    data = [*tiny_data_overrides(tmp_path / "data", frames=48), "data.val_fraction=0.25"]
+    run = tmp_path / "run"
+    rc = main(["train", *data, *RAGNO_RUN, "trainer.enable_model_summary=false", "trainer.enable_progress_bar=false",
+               f"hydra.run.dir={run}"])
+    assert rc == 0
+    metrics = json.loads((run / "metrics.json").read_text())["metrics"]
+    cfg = _compose([*data, *RAGNO_RUN])
+    L.seed_everything(0)
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu")
+    untrained = trainer.validate(build_module(cfg), datamodule=build_datamodule(cfg), verbose=False)[0]
+    assert untrained["val/AP/Car"] < RAGNO_CAR_FLOOR and untrained["val/mAP"] < RAGNO_MAP_FLOOR, untrained
+    assert metrics["val/AP/Car"] >= RAGNO_CAR_FLOOR and metrics["val/mAP"] >= RAGNO_MAP_FLOOR, metrics
+
