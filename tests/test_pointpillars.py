@@ -162,12 +162,23 @@ def test_loss_with_zero_positives_and_by_hand() -> None:
         AnchorLoss()(object(), batch)  # type: ignore[arg-type]
 
 
+def _cpu_scale():
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    import ragno
+
+    return OmegaConf.load(Path(ragno.__file__).parent / "conf" / "scale" / "cpu.yaml")
+
+
 def test_presets_compose_and_build() -> None:
     for preset, trim in (("pp_all", "NoTrim"), ("pp_few", "LayerTrim")):
         cfg = _compose(f"model={preset}")
         assert cfg.arch.name == "pointpillars" and cfg.encoder.name == "pfn" and cfg.backbone.name == "none"
         assert cfg.trim._target_.endswith(trim) and cfg.voxel.out_stride == 2 and cfg.voxel.max_group == 32
-        assert cfg.trainer.max_epochs == 10 and cfg.voxel.cell == 0.25  # the CPU scale's
+        # PP's own 0.25 m CPU pillars; the CPU scale's epochs, as every preset.
+        assert cfg.trainer.max_epochs == _cpu_scale().trainer.max_epochs and cfg.voxel.cell == 0.25
         module = build_module(cfg)
         assert isinstance(module.model, PointPillars) and isinstance(module.loss, AnchorLoss)
         assert module.schedule == "step" and module.step_epochs == 1

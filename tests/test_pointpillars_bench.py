@@ -48,7 +48,8 @@ def test_compare_times_both_presets_with_their_ratio(capsys: pytest.CaptureFixtu
     assert [row["preset"] for row in rows] == ["PP_all", "Cam_few"]
     assert rows[0]["ratio"] == 1.0
     assert rows[1]["ratio"] == pytest.approx(rows[1]["forward_full_s"] / rows[0]["forward_full_s"])
-    assert rows[1]["grid"] == [200, 200] and rows[1]["parameters"] > 0
+    cell = _compose(*SMALL, "model=cam_few").voxel.cell  # R-AGNO's grid at the same scale
+    assert rows[1]["grid"] == [round(50 / cell)] * 2 and rows[1]["parameters"] > 0
     out = capsys.readouterr().out
     assert "time / PP_all" in out and "Cam_few" in out
 

@@ -60,12 +60,19 @@ def test_impossible_combinations_fail_naming_the_options(overrides, words):
 
 
 def test_scale_follows_the_dataset_unless_chosen():
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    import ragno
+
+    cpu = OmegaConf.load(Path(ragno.__file__).parent / "conf" / "scale" / "cpu.yaml")
     default = train_cfg()
-    assert default.data.name == "synthetic" and default.voxel.cell == 0.25 and default.net.width == 16
+    assert default.data.name == "synthetic" and default.voxel.cell == cpu.voxel.cell and default.net.width == cpu.net.width
     kitti = train_cfg("data=kitti")
     assert kitti.voxel.cell == 0.0625 and kitti.net.width == 64 and kitti.trainer.max_epochs == 100
     small = train_cfg("data=kitti", "scale=cpu", "net.width=8")
-    assert small.voxel.cell == 0.25 and small.net.width == 8
+    assert small.voxel.cell == cpu.voxel.cell and small.net.width == 8
 
 
 def test_trainer_arguments_are_overridable_without_plus():
