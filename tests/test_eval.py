@@ -191,3 +191,17 @@ def test_last_checkpoint_is_the_final_state(tiny_synthetic_root: Path, tmp_path:
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())["metrics"]
     assert state["global_step"] == metrics["global_step"] == 2  # 3 train frames: one batch of 4 per epoch
     assert state["epoch"] == 1
+
+
+def test_eval_on_every_real_kitti_frame(kitti_root: Path, tiny_checkpoint: Path, tmp_path: Path) -> None:
+    from factories import all_kitti_frames_split
+
+    split = all_kitti_frames_split(kitti_root, tmp_path)
+    frames = len(Path(split).read_text().split())
+    out = tmp_path / "eval"
+    rc = main(["eval", f"ckpt={tiny_checkpoint}", "data=kitti", f"data.root={kitti_root}", f"data.splits.val={split}",
+               "data.loader.num_workers=0", "eval.layers=[64,8]", f"hydra.run.dir={out}"])
+    assert rc == 0
+    rows = json.loads((out / "eval.json").read_text())["rows"]
+    assert [r["frames"] for r in rows] == [frames, frames] and rows[1]["points"] < rows[0]["points"]
+    assert sum(rows[0]["num_gt"].values()) > 0  # the sample frames hold labelled objects on the grid
