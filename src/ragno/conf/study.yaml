@@ -7,6 +7,7 @@
 # last checkpoint. Each step runs as its own `ragno` process; its output goes to a log beside it.
 defaults:
   - study: paper_cpu
+  - override hydra/job_logging: stdout   # no study.log in the current folder (each step logs beside its output)
   - override hydra/help: ragno
   - _self_
 
