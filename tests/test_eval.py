@@ -159,7 +159,7 @@ def test_eval_compares_checkpoints_of_a_sweep_dir(tiny_synthetic_root: Path, tin
     assert rows[0]["points"] == rows[1]["points"]  # the same points for every model
 
 
-def test_eval_without_labels_or_checkpoint_says_so(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_eval_of_a_missing_checkpoint_says_so(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     rc = main(["eval", f"ckpt={tmp_path / 'missing.ckpt'}", f"hydra.run.dir={tmp_path / 'e'}"])
     assert rc == 2
     assert "no such file or directory" in capsys.readouterr().err

@@ -25,9 +25,7 @@ no rectification).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import torch
@@ -280,12 +278,3 @@ def proposal_records(cuboids: Boxes, objects: Sequence[KittiObject], classes: Se
         }
         for label, r, obj in zip(cuboids.label.tolist(), rows, objects)
     ]
-
-
-def write_text(path: Path, text: str) -> Path:
-    """Write ``text`` atomically (temporary name in the same folder, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path

@@ -1,7 +1,8 @@
-"""Reading raw files with errors that name the file and what is wrong."""
+"""Reading raw files with errors that name the file and what is wrong; writing text atomically."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -69,3 +70,14 @@ def read_text(path: str | Path, what: str) -> str:
         return path.read_text()
     except UnicodeDecodeError as e:
         raise DataError(f"{path}: {what} file is not text ({e})") from None
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` under a temporary name in the same folder (created), then rename it into place,
+    so that a reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path

@@ -30,6 +30,7 @@ from rich.table import Table
 from ragno.console import wide_console
 from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
+from ragno.data.io import write_text_atomic
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
@@ -250,12 +251,6 @@ def _csv_text(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def figure_data(rows: Sequence[EvalRow], classes: Sequence[str]) -> dict[str, dict[str, dict[int, float]]]:
     """model -> panel (class or "mAP") -> {layers: AP} of the rows with a layer count."""
     out: dict[str, dict[str, dict[int, float]]] = {}
@@ -307,9 +302,9 @@ def run(cfg: DictConfig) -> EvalReport:
             label = "all layers" if n is None else f"{n} layers"
             console.print(results_table(sub, classes, f"per camera, {label} (%)", by="camera"))
     write_json(out / "eval.json", {**asdict(report), "config": OmegaConf.to_container(cfg.eval, resolve=True)})
-    _write_text(out / "eval.csv", _csv_text(report.rows, classes))
+    write_text_atomic(out / "eval.csv", _csv_text(report.rows, classes))
     if report.camera_rows:
-        _write_text(out / "eval_cameras.csv", _csv_text(report.camera_rows, classes))
+        write_text_atomic(out / "eval_cameras.csv", _csv_text(report.camera_rows, classes))
     fig = figure_data(report.rows, classes)
     if fig:
         xlabel = "laser layers at test time" + (" (points kept as a share of the layers)" if e.trim == "uniform" else "")

@@ -27,6 +27,7 @@ from rich.table import Table
 from ragno.console import wide_console
 from ragno.data.build import build_reader, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
+from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiObject
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
@@ -39,7 +40,6 @@ from ragno.export import (
     label_text,
     proposal_cuboids,
     proposal_records,
-    write_text,
 )
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
@@ -212,7 +212,7 @@ def run(cfg: DictConfig) -> PredictReport:
                 p = keep_scores(p, float(cfg.min_score))
                 cuboids, objects, recs = frame_outputs(item, p, classes, heights, ground)
                 stem = file_stem(s.info.frame_id)
-                write_text(report.labels / f"{stem}.txt", label_text(objects))
+                write_text_atomic(report.labels / f"{stem}.txt", label_text(objects))
                 records.append({"frame_id": s.info.frame_id, "has_labels": bool(s.has_labels), "proposals": recs})
                 for r in recs:
                     counts[r["class"]] += 1
@@ -237,7 +237,7 @@ def run(cfg: DictConfig) -> PredictReport:
         "height": {c: float(height_prior[c]) for c in classes},
         "ground": {"fallback_z": ground.fallback_z, "quantile": ground.quantile, "min_points": ground.min_points},
     }
-    write_text(report.json, _json_text(header, records))
+    write_text_atomic(report.json, _json_text(header, records))
     report.proposals = {c: counts.get(c, 0) for c in classes}
     report.seconds = time.perf_counter() - start
 

@@ -33,6 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ragno.console import wide_console
 from ragno.data.errors import DataError
+from ragno.data.io import write_text_atomic
 from ragno.tasks.train import write_json
 
 TIMES = "times.json"
@@ -309,9 +310,7 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     total = sum(t["seconds"] for t in times.values())
     parts += ["", f"Total: {total / 60:.1f} min.", ""]
     path = report / "README.md"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(parts))
-    tmp.replace(path)
+    write_text_atomic(path, "\n".join(parts))
     write_json(report / "study.json", {"study": OmegaConf.to_container(s, resolve=True), "times": times,
                                        "findings": findings(evals), "versions": _versions()})
     return path

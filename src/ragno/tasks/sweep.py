@@ -20,18 +20,14 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
+from ragno.data.io import write_text_atomic
+
 SUMMARY_METRICS = ("val/mAP", "val/loss", "train/loss", "global_step")
 
 
 def _finite(v: Any) -> Any:
     """JSON-safe value: NaN and infinities become ``None``."""
     return None if isinstance(v, float) and not math.isfinite(v) else v
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def job_dirs(sweep_dir: Path) -> list[Path]:
@@ -73,7 +69,7 @@ def collect(sweep_dir: Path) -> list[dict[str, Any]]:
 def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
     """Write ``summary.json`` (the rows) and ``summary.csv`` (job, overrides, status, every metric)."""
     jpath, cpath = sweep_dir / "summary.json", sweep_dir / "summary.csv"
-    _atomic_write(jpath, json.dumps({"sweep_dir": str(sweep_dir), "runs": rows}, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(jpath, json.dumps({"sweep_dir": str(sweep_dir), "runs": rows}, indent=2, sort_keys=True) + "\n")
     names = sorted({k for r in rows for k in r["metrics"]})
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -88,7 +84,7 @@ def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Pa
                 *("" if r["metrics"].get(n) is None else r["metrics"][n] for n in names),
             ]
         )
-    _atomic_write(cpath, buf.getvalue())
+    write_text_atomic(cpath, buf.getvalue())
     return jpath, cpath
 
 

@@ -32,6 +32,7 @@ from ragno.build import build_module
 from ragno.console import wide_console
 from ragno.data.build import build_datamodule
 from ragno.data.errors import DataError
+from ragno.data.io import write_text_atomic
 from ragno.threads import apply_cpu_threads
 
 # Strategies whose launcher re-runs the command line once per extra local rank.
@@ -57,9 +58,7 @@ def run_dir(cfg: DictConfig) -> Path:
 
 def write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (temporary name, then rename)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
