@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ def _cfg(*overrides: str):
 
 
 def test_paper_study_plan_has_every_preset_ablation_and_evaluation(tmp_path: Path) -> None:
-    steps = plan(_cfg(f"out={tmp_path}"))
+    steps = plan(_cfg(f"out={tmp_path}", "study.real.root=null"))
     trains = {s.name: s for s in steps if s.kind == "train"}
     presets = {"cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few", "pp_all", "pp_few"}
     assert presets <= set(trains) and len(trains) == 11
@@ -28,10 +29,25 @@ def test_paper_study_plan_has_every_preset_ablation_and_evaluation(tmp_path: Pat
         assert "scale=cpu" in s.args and "seed=0" in s.args and "ckpt_path=last" in s.args
     assert "merge=max" in trains["cam_few_merge_max"].args and "trim=uniform" in trains["cam_few_trim_uniform"].args
     evals = {s.name: s for s in steps if s.kind == "eval"}
-    assert set(evals) == {"presets", "merge", "trim", "fusion", "transfer"}
+    assert set(evals) == {"presets+merge+trim+fusion", "transfer"}  # one eval per data and options: each model scored once
+    assert evals["presets+merge+trim+fusion"].args[1].count("last.ckpt") == 11
     assert "data=nuscenes" in evals["transfer"].args and "eval.topk=40" in evals["transfer"].args
     assert steps[0].kind == "synth" and "format=nuscenes" in steps[0].args and "sensor=hdl32" in steps[0].args
     assert not any(s.done() for s in steps)
+
+
+def test_real_fit_steps_only_where_the_real_folder_is(tmp_path: Path) -> None:
+    assert not any(s.name.startswith("real") for s in plan(_cfg(f"out={tmp_path}", "study.real.root=null")))
+    assert not any(s.name.startswith("real") for s in plan(_cfg(f"out={tmp_path}", f"study.real.root={tmp_path / 'none'}")))
+    (tmp_path / "r" / "kitti" / "training").mkdir(parents=True)
+    steps = {s.name: s for s in plan(_cfg(f"out={tmp_path}", f"study.real.root={tmp_path / 'r'}"))}
+    fit, ev, pr = steps["real fit"], steps["real eval"], steps["real predict"]
+    root = tmp_path / "r" / "kitti"
+    for s in (fit, ev, pr):  # trained and scored on the same frames
+        assert "data=kitti" in s.args and f"data.root={root}" in s.args
+        assert "data.splits.train=trainval" in s.args and "data.splits.val=trainval" in s.args
+    assert "augment=none" in fit.args and "model=cam3d_all" in fit.args and "viz=true" in pr.args
+    assert f"ckpt={fit.out / 'checkpoints' / 'last.ckpt'}" in ev.args and not ev.done()
 
 
 def _row(model: str, layers: int, m: float, ped: float = 0.0) -> dict:
@@ -56,7 +72,9 @@ def test_findings_compare_the_numbers_strictly() -> None:
 @pytest.mark.slow
 def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     out, report = tmp_path / "study", tmp_path / "report"
-    assert main(["study", "study=tiny", f"out={out}", f"report={report}"]) == 0
+    real = Path(os.environ["RAGNO_REAL_DATA"]).resolve() if os.environ.get("RAGNO_REAL_DATA") else None
+    args = ["study", "study=tiny", f"out={out}", f"report={report}", f"study.real.root={real if real else 'null'}"]
+    assert main(args) == 0
     text = (report / "README.md").read_text()
     ev = json.loads((out / "evals" / "presets" / "eval.json").read_text())
     assert [r["model"] for r in ev["rows"]] == ["3D_all", "Cam_few", "3D_all", "Cam_few"]
@@ -66,10 +84,20 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     transfer = json.loads((out / "evals" / "transfer" / "eval.json").read_text())
     assert transfer["data"] == "nuscenes" and transfer["camera_rows"]
     times = json.loads((out / "times.json").read_text())
-    assert set(times) == {"synth/transfer data", "train/cam_few", "train/3d_all", "eval/presets", "eval/transfer"}
+    steps = {"synth/transfer data", "train/cam_few", "train/3d_all", "eval/presets", "eval/transfer"}
+    if real is not None and (real / "kitti" / "training").is_dir():
+        assert set(times) == steps | {"train/real fit", "eval/real eval", "predict/real predict"}
+        frames = (real / "kitti" / "ImageSets" / "trainval.txt").read_text().split()
+        fit = json.loads((out / "real" / "eval" / "eval.json").read_text())
+        assert {r["frames"] for r in fit["rows"]} == {len(frames)} and [r["layers"] for r in fit["rows"]] == [64, 16]
+        assert "## Real KITTI frames: a model fitted to them alone" in text and f"the {len(frames)} real frames" in text
+        pictures = sorted(p.stem for p in (out / "real" / "predict" / "viz").glob("*.png"))
+        assert pictures == sorted(frames)  # every real frame drawn
+    else:
+        assert set(times) == steps and "Not run: no KITTI folder" in text
 
-    mtimes = {p: p.stat().st_mtime for p in out.glob("runs/*/checkpoints/last.ckpt")}
+    mtimes = {p: p.stat().st_mtime for p in [*out.glob("runs/*/checkpoints/last.ckpt"), *out.glob("real/fit/checkpoints/last.ckpt")]}
     start = time.perf_counter()
-    assert main(["study", "study=tiny", f"out={out}", f"report={report}"]) == 0
+    assert main(args) == 0
     assert time.perf_counter() - start < 30  # nothing redone
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes

@@ -6,9 +6,12 @@ Steps (``conf/study/<name>.yaml`` defines the runs and evaluations):
    train / val set is the ``data=synthetic`` cache under ``<out>/data``, made by the first training;
 2. one ``ragno train`` per run into ``<out>/runs/<name>`` (``ckpt_path=last``: a killed run goes on
    from its last checkpoint); done when its ``metrics.json`` exists;
-3. one ``ragno eval`` per evaluation into ``<out>/evals/<name>``; done when its ``eval.json`` is newer
-   than every checkpoint it compares;
-4. the report: ``<report>/README.md`` with every evaluation's table, its figure beside it, the
+3. one ``ragno eval`` per group of evaluations with the same data and options (``presets+merge+...``:
+   each model scored once) into ``<out>/evals/<group>``; done when its ``eval.json`` is newer than
+   every checkpoint it compares;
+4. the real-KITTI fit (``study.real``, when its folder exists): one training on those frames alone,
+   its evaluation on the same frames and ``ragno predict viz=true`` pictures of them, under ``<out>/real``;
+5. the report: ``<report>/README.md`` with every evaluation's table, its figure beside it, the
    commands, versions, seeds, run times, and the paper's findings checked against the numbers.
 
 Each step is its own ``python -m ragno.cli`` process (a clean Hydra state, a log file beside its
@@ -21,12 +24,12 @@ import json
 import math
 import platform
 import shlex
-import shutil
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf
@@ -44,7 +47,7 @@ class Step:
     """One ``ragno`` command of the study."""
 
     name: str
-    kind: str  # "synth" | "train" | "eval"
+    kind: str  # "synth" | "train" | "eval" | "predict"
     args: list[str]
     out: Path
     done: Callable[[], bool]
@@ -94,11 +97,8 @@ def plan(cfg: DictConfig) -> list[Step]:
             d, (lambda d=d: (d / "metrics.json").is_file()),
         ))
 
-    for name, ev in OmegaConf.to_container(s.evals, resolve=True).items():
-        unknown = [r for r in ev["runs"] if r not in runs]
-        if unknown:
-            raise DataError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
-        ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in ev["runs"]]
+    for name, (_, ev_runs, ev) in eval_groups(cfg).items():
+        ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in ev_runs]
         d = out / "evals" / name
         if ev.get("transfer"):
             where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
@@ -109,9 +109,96 @@ def plan(cfg: DictConfig) -> list[Step]:
             ["eval", f"ckpt={_hydra_list(ckpts)}", *where, *map(str, ev.get("overrides", [])), f"hydra.run.dir={d}"],
             d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
         ))
+    steps += real_steps(cfg, out)
     for st in steps:
         st.log = st.out.parent / f"{st.out.name}.log" if st.kind != "synth" else out / "data" / "nuscenes.log"
     return steps
+
+
+def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], list[str], dict]]:
+    """The evaluations of ``study.evals`` that share their data and options run as one ``ragno eval``
+    over the union of their runs (each model is scored once; the report cuts each evaluation's table
+    and figure out of it). Returns step name ("presets+merge+...") -> (evaluation names, runs, options).
+
+    Raises:
+        DataError: an evaluation names a run that ``study.runs`` does not define.
+    """
+    runs = OmegaConf.to_container(cfg.study.runs, resolve=True)
+    groups: dict[tuple, tuple[list[str], list[str], dict]] = {}
+    for name, ev in OmegaConf.to_container(cfg.study.evals, resolve=True).items():
+        unknown = [r for r in ev["runs"] if r not in runs]
+        if unknown:
+            raise DataError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
+        key = (bool(ev.get("transfer")), tuple(map(str, ev.get("overrides", []))))
+        members, union, _ = groups.setdefault(key, ([], [], ev))
+        members.append(name)
+        union += [r for r in ev["runs"] if r not in union]
+    return {"+".join(m): (m, u, ev) for m, u, ev in groups.values()}
+
+
+def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str) -> dict | None:
+    """Evaluation ``name``'s part of its group's eval.json: its runs' rows (and camera rows), the models
+    named as a ``ragno eval`` of those runs alone names them; None before the group has run."""
+    import torch
+
+    from ragno.inference import TrainedModel, checkpoint_config, model_names
+
+    step = next((st for st in steps if st.kind == "eval" and name in st.name.split("+")), None)
+    f = step.out / "eval.json" if step is not None else None
+    if f is None or not f.is_file():
+        return None
+    ev = json.loads(f.read_text())
+    out = Path(str(cfg.out)).expanduser().resolve()
+    ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in cfg.study.evals[name].runs]
+    models = []
+    for p in ckpts:  # their configs only: names come from the choices, no network is built
+        c = torch.load(p, map_location="cpu", weights_only=False)
+        conf = checkpoint_config(c, p)
+        models.append(TrainedModel(module=None, cfg=conf, path=p, name=str(conf.get("preset", p.stem))))
+    names = dict(zip((str(p.resolve()) for p in ckpts), model_names(models)))
+
+    def cut(rows: Sequence[dict]) -> list[dict]:
+        keep = [dict(r) for r in rows if str(Path(r["checkpoint"]).resolve()) in names]
+        for r in keep:
+            r["model"] = names[str(Path(r["checkpoint"]).resolve())]
+        return keep
+
+    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", [])), "file": str(f)}
+
+
+def real_root(cfg: DictConfig) -> Path | None:
+    """The real KITTI folder of ``study.real`` (``root``/``subdir``), or None when none is configured or it is
+    not there (the report then says the fit was not run)."""
+    r = cfg.study.get("real")
+    if not r or r.get("root") in (None, "", "null"):
+        return None
+    root = Path(str(r.root)).expanduser().resolve() / str(r.get("subdir", ""))
+    return root if (root / "training").is_dir() else None
+
+
+def real_steps(cfg: DictConfig, out: Path) -> list[Step]:
+    """The real-KITTI fit: train on ``study.real``'s frames alone (split ``fit``), then evaluate and predict
+    on the same frames. Nothing when no real folder is configured or present."""
+    r, root = cfg.study.get("real"), real_root(cfg)
+    if root is None:
+        return []
+    base = out / "real"
+    run_dir, ckpt = base / "fit", base / "fit" / "checkpoints" / "last.ckpt"
+    split = str(r.get("split", "trainval"))
+    data = ["data=kitti", f"data.root={root}", f"data.splits.train={split}", f"data.splits.val={split}", *_list(r.get("data"))]
+
+    def newer(f: Path) -> Callable[[], bool]:
+        return lambda: _mtime(f) != math.inf and _mtime(f) > _mtime(ckpt)
+
+    ev, pr = base / "eval", base / "predict"
+    return [
+        Step("real fit", "train", ["train", *data, *_list(r.train), f"hydra.run.dir={run_dir}", "ckpt_path=last",
+                                   "trainer.enable_progress_bar=false"], run_dir, lambda: (run_dir / "metrics.json").is_file()),
+        Step("real eval", "eval", ["eval", f"ckpt={ckpt}", *data, "split=val", *_list(r.get("eval")), f"hydra.run.dir={ev}"],
+             ev, newer(ev / "eval.json")),
+        Step("real predict", "predict", ["predict", f"ckpt={ckpt}", *data, "split=val", "viz=true", *_list(r.get("predict")),
+                                         f"hydra.run.dir={pr}"], pr, newer(pr / "predictions" / "val.json")),
+    ]
 
 
 def run_step(step: Step) -> float:
@@ -252,6 +339,41 @@ def findings(evals: dict[str, dict]) -> list[str]:
     return out
 
 
+def real_section(cfg: DictConfig, steps: Sequence[Step]) -> list[str]:
+    """The report's real-KITTI part: the fit's AP on its own training frames, per class present."""
+    r = cfg.study.get("real")
+    if not r:
+        return []
+    parts = ["## Real KITTI frames: a model fitted to them alone", ""]
+    ev_step = next((st for st in steps if st.name == "real eval"), None)
+    f = ev_step.out / "eval.json" if ev_step else None
+    if f is None or not f.is_file():
+        where = r.get("root")
+        parts += [f"Not run: no KITTI folder with training/ at `{where}`/{r.get('subdir', '')} (set RAGNO_REAL_DATA to "
+                  "the folder that holds kitti/ and rerun).", ""]
+        return parts
+    ev = json.loads(f.read_text())
+    present = [c for c in ev["classes"] if any(row["num_gt"].get(c, 0) for row in ev["rows"])]
+    full = max(ev["rows"], key=lambda row: row["layers"] or 10**9)  # the most layers (null = unaltered)
+    def objects(n: int) -> str:
+        return f"{n} object" + ("s" if n != 1 else "")
+
+    fit = ", ".join(f"{c} {_pct(full['ap'][c])} % ({objects(full['num_gt'][c])})" for c in present)
+    absent = [c for c in ev["classes"] if c not in present]
+    parts += [
+        f"Trained on the {full['frames']} real frames of split `{r.get('split', 'trainval')}` alone and evaluated on the "
+        f"same frames (training AP, IoU 0.5, objects inside the grid): this checks that labels, targets, decoding and "
+        f"the metric line up on real KITTI geometry. Training overrides: `{' '.join(_list(r.train))}`.", "",
+        f"At {full['layers'] or 'all'} layers: {fit}.", "",
+        markdown_table(ev["rows"], ev["classes"]), "",
+        *([f"No {', '.join(absent)} inside the grid in these frames: their AP is shown as 0.0 and means nothing. "] if absent else []),
+        "`ragno predict viz=true` drew every frame "
+        f"into `{cfg.out}/real/predict/viz/` (not copied here: the KITTI images are licensed for non-commercial use "
+        "and stay outside the project).", "",
+    ]
+    return parts
+
+
 def _versions() -> dict[str, str]:
     import lightning
     import torch
@@ -278,30 +400,33 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}",
         f"- versions: {_versions()}", "",
     ]
-    for st in steps:
-        if st.kind != "eval":
+    from ragno.plots import ap_by_layers
+    from ragno.tasks.evaluate import figure_data
+
+    for name in s.evals:
+        ev = eval_of(cfg, steps, str(name))
+        if ev is None:
             continue
-        f = st.out / "eval.json"
-        if not f.is_file():
-            continue
-        ev = json.loads(f.read_text())
-        evals[st.name] = ev
-        title = s.evals[st.name].get("title", st.name)
+        evals[str(name)] = ev
+        title = s.evals[name].get("title", name)
         parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`:", ""]
         parts += [markdown_table(ev["rows"], ev["classes"]), ""]
         if ev.get("camera_rows"):
             parts += ["Per camera:", "", markdown_table(ev["camera_rows"], ev["classes"], by="camera"), ""]
-        png = st.out / "eval.png"
-        if png.is_file():
-            shutil.copyfile(png, report / f"{st.name}.png")
-            parts += [f"![{title}]({st.name}.png)", ""]
+        fig = figure_data([SimpleNamespace(**r) for r in ev["rows"]], ev["classes"])
+        if fig:
+            ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}")
+            parts += [f"![{title}]({name}.png)", ""]
+    parts += real_section(cfg, steps)
     parts += ["## The paper's findings, checked", "",
               "Each line compares this study's numbers the way the paper states the finding (strictly: a tie does not hold).", ""]
     parts += [f"- {line}" for line in findings(evals)] or ["- (no evaluation yet)"]
     discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None
     if discussion is not None and discussion.is_file():
         parts += ["", "## Discussion", "", discussion.read_text().strip(), ""]
-    parts += ["", "## Commands and run times", "", "```", f"ragno study study={s.name} out={cfg.out}", "```", "",
+    real = real_root(cfg)
+    env = f"RAGNO_REAL_DATA={Path(str(s.real.root))} " if real is not None else ""
+    parts += ["", "## Commands and run times", "", "```", f"{env}ragno study study={s.name} out={cfg.out} report={cfg.report}", "```", "",
               "| step | minutes | command |", "|---|---|---|"]
     for st in steps:
         t = times.get(f"{st.kind}/{st.name}")

@@ -1,5 +1,5 @@
 # The study of docs/results at one reduced CPU scale, the same for every model: the default
-# `ragno train` scale (scale=cpu: 0.25 m input cells, width 16, 10 epochs, one-cycle max lr 2e-3)
+# `ragno train` scale (scale=cpu: 0.125 m input cells, width 16, 8 epochs, one-cycle max lr 3e-3)
 # on 250 synthetic hdl64 KITTI-format frames (200 train / 50 val), seed 0.
 name: paper_cpu
 # Overrides of every training run (and the data of every KITTI-format evaluation).
@@ -43,3 +43,17 @@ evals:                     # name -> runs compared in one table and figure, and 
     transfer: true
 # A hand-written discussion of the results, included in the report when the file exists.
 discussion: docs/results/discussion.md
+# The real-KITTI fit: one model trained on the real frames alone (split `trainval` of the folder),
+# evaluated on the same frames (training AP near 1 for the classes present), and drawn by
+# `ragno predict viz=true`. Skipped (the report says so) when the folder is not there.
+real:
+  root: ${oc.env:RAGNO_REAL_DATA,null}   # the folder that holds kitti/ (the project's real sample frames)
+  subdir: kitti
+  split: trainval
+  # Full frames (no crop, no flip), 150 epochs of 3 batches of 2, gradient norm clipped at 10 (as
+  # OpenPCDet's recipes): measured, AP 1.0 for every class from epoch 99 of 200; 100 epochs without
+  # clipping left the two pedestrians at 0.
+  train: [model=cam3d_all, scale=cpu, augment=none, trainer.max_epochs=150, trainer.gradient_clip_val=10,
+          data.loader.batch_size=2, trainer.check_val_every_n_epoch=25, seed=0, data.loader.num_workers=0]
+  eval: ["eval.layers=[64,32,16,8]"]
+  predict: []

@@ -20,3 +20,11 @@ evals:
     runs: [3d_all, cam_few]
     overrides: [eval.layers=null, eval.topk=40]
     transfer: true
+real:            # the real-KITTI fit machinery on the real frames (one epoch of a narrow 3D_all)
+  root: ${oc.env:RAGNO_REAL_DATA,null}
+  subdir: kitti
+  split: trainval
+  train: [model=3d_all, scale=cpu, net.width=8, trainer.max_epochs=1, augment=none, data.loader.num_workers=0,
+          trainer.enable_model_summary=false]
+  eval: ["eval.layers=[64,16]"]
+  predict: []
