@@ -81,6 +81,9 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     for r in ev["rows"]:  # every number of the table is in the report
         assert f"| {r['model']} | {100 * r['ap']['Car']:.1f}" in text or f"| {r['model']} | **{100 * r['ap']['Car']:.1f}**" in text
     assert (report / "presets.png").is_file() and "![" in text and "## The paper's findings, checked" in text
+    # the scale of every training as it ran (width 8, one epoch), and its validation mAP
+    cam = json.loads((out / "runs" / "cam_few" / "metrics.json").read_text())["metrics"]["val/mAP"]
+    assert f"| cam_few | Cam_few | rpn | 0.125 | 0.5 | 8 | 1 | 0.003 | one_cycle | 4 | 3 / 3 | {100 * cam:.1f} |" in text
     transfer = json.loads((out / "evals" / "transfer" / "eval.json").read_text())
     assert transfer["data"] == "nuscenes" and transfer["camera_rows"]
     times = json.loads((out / "times.json").read_text())

@@ -339,6 +339,37 @@ def findings(evals: dict[str, dict]) -> list[str]:
     return out
 
 
+def runs_table(steps: Sequence[Step], times: dict[str, Any]) -> list[str]:
+    """The report's table of the trainings as they ran: each run's scale read from its resolved config
+    (``.hydra/config.yaml``), its last validation mAP (``metrics.json``) and minutes."""
+    lines = ["| run | preset | network | input cell (m) | output cell (m) | width | epochs | max lr | schedule | batch "
+             "| train / val frames | val mAP (%) | minutes |", "|" + "---|" * 13]
+    from omegaconf import OmegaConf as OC
+
+    for st in steps:
+        f = st.out / ".hydra" / "config.yaml"
+        if st.kind != "train" or not f.is_file():
+            continue
+        c = OC.load(f)
+        m = st.out / "metrics.json"
+        mAP = json.loads(m.read_text())["metrics"].get("val/mAP") if m.is_file() else None
+        o = c.optim
+        schedule = str(o.get("schedule") or ("one_cycle" if o.get("one_cycle") else "constant"))
+        if schedule == "step":
+            schedule = f"x{o.gamma} / {o.step_epochs} ep"
+        t = times.get(f"train/{st.name}")
+        minutes = f"{t['seconds'] / 60:.1f}" if t else "-"
+        frames = c.data.get("frames")
+        split = (f"{round(frames * (1 - c.data.val_fraction))} / {round(frames * c.data.val_fraction)}"
+                 if frames is not None and c.data.get("val_fraction") is not None else str(c.data.get("splits", {}).get("train", "?")))
+        lines.append(
+            f"| {st.name} | {c.preset} | {c.arch.name} | {c.voxel.cell:g} | {c.voxel.cell * c.voxel.out_stride:g} | "
+            f"{c.net.get('width', '-')} | {c.trainer.max_epochs} | {o.lr:g} | {schedule} | {c.data.loader.batch_size} | "
+            f"{split} | {_pct(mAP)} | {minutes} |"
+        )
+    return lines
+
+
 def real_section(cfg: DictConfig, steps: Sequence[Step]) -> list[str]:
     """The report's real-KITTI part: the fit's AP on its own training frames, per class present."""
     r = cfg.study.get("real")
@@ -399,6 +430,9 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         f"- KITTI-format data (train and val): `{' '.join(_list(s.data))}`",
         f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}",
         f"- versions: {_versions()}", "",
+        "The trainings as they ran (read from each run's resolved config; PointPillars follows its own recipe at the "
+        "same scale, `conf/arch/scale/pointpillars_cpu.yaml`):", "",
+        *runs_table(steps, times), "",
     ]
     from ragno.plots import ap_by_layers
     from ragno.tasks.evaluate import figure_data
