@@ -12,6 +12,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from ragno.cli import main
+from ragno.data.errors import DataError
 from ragno.tasks.study import findings, markdown_table, plan
 
 
@@ -24,16 +25,31 @@ def test_paper_study_plan_has_every_preset_ablation_and_evaluation(tmp_path: Pat
     steps = plan(_cfg(f"out={tmp_path}", "study.real.root=null"))
     trains = {s.name: s for s in steps if s.kind == "train"}
     presets = {"cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few", "pp_all", "pp_few"}
-    assert presets <= set(trains) and len(trains) == 11
+    assert presets <= set(trains) and len(trains) == 14
     for s in trains.values():  # one scale and seed for every model
         assert "scale=cpu" in s.args and "seed=0" in s.args and "ckpt_path=last" in s.args
     assert "merge=max" in trains["cam_few_merge_max"].args and "trim=uniform" in trains["cam_few_trim_uniform"].args
+    assert trains["cam_few_seed1"].args.index("seed=1") > trains["cam_few_seed1"].args.index("seed=0")  # the run's seed wins
     evals = {s.name: s for s in steps if s.kind == "eval"}
-    assert set(evals) == {"presets+merge+trim+fusion", "transfer"}  # one eval per data and options: each model scored once
+    assert set(evals) == {"presets+merge+trim+fusion", "seeds+crop", "transfer"}  # one eval per data and options: each model scored once
     assert evals["presets+merge+trim+fusion"].args[1].count("last.ckpt") == 11
     assert "data=nuscenes" in evals["transfer"].args and "eval.topk=40" in evals["transfer"].args
     assert steps[0].kind == "synth" and "format=nuscenes" in steps[0].args and "sensor=hdl32" in steps[0].args
     assert not any(s.done() for s in steps)
+
+
+def test_paper_scale_study_on_real_datasets_plans_the_same_runs(tmp_path: Path) -> None:
+    (tmp_path / "nus").mkdir()
+    cpu = plan(_cfg(f"out={tmp_path / 'o'}", "study.real.root=null"))
+    steps = plan(_cfg("study=paper", f"study.kitti={tmp_path / 'kitti'}", f"study.nuscenes={tmp_path / 'nus'}", f"out={tmp_path / 'o'}"))
+    assert [s.name for s in steps] == [s.name for s in cpu if s.kind != "synth"]  # nothing to simulate
+    for s in (s for s in steps if s.kind == "train"):
+        assert "data=kitti" in s.args and f"data.root={tmp_path / 'kitti'}" in s.args and "scale=paper" in s.args
+        assert not any("synthetic" in a for a in s.args)
+    transfer = next(s for s in steps if s.name == "transfer")
+    assert "data=nuscenes" in transfer.args and f"data.root={tmp_path / 'nus'}" in transfer.args
+    with pytest.raises(DataError, match="study.transfer.root=.*no such folder"):
+        plan(_cfg("study=paper", "study.kitti=/k", f"study.nuscenes={tmp_path / 'missing'}", f"out={tmp_path / 'o'}"))
 
 
 def test_real_fit_steps_only_where_the_real_folder_is(tmp_path: Path) -> None:

@@ -74,18 +74,25 @@ def plan(cfg: DictConfig) -> list[Step]:
     """The study's steps in order (nothing runs here)."""
     s = cfg.study
     out = Path(str(cfg.out)).expanduser().resolve()
-    data = [*_list(s.data), f"data.root={out / 'data' / 'synthetic'}"]
+    data = _list(s.data)
+    if not any(o.startswith("data.root=") for o in data):  # simulated: the data=synthetic cache under <out>
+        data.append(f"data.root={out / 'data' / 'synthetic'}")
     steps: list[Step] = []
 
     t = s.transfer
-    nus = out / "data" / "nuscenes"
-    sim = [f"sim.{k}={v}" for k, v in (OmegaConf.to_container(t.sim, resolve=True) if t.get("sim") else {}).items()]
-    steps.append(Step(
-        "transfer data", "synth",
-        ["data", "synth", f"out={nus}", "format=nuscenes", f"frames={t.frames}", f"sensor={t.sensor}", f"seed={t.seed}",
-         f"val_fraction={t.val_fraction}", f"nuscenes.frames_per_scene={t.frames_per_scene}", *sim],
-        nus, lambda: (nus / "ragno_synth.json").is_file() and json.loads((nus / "ragno_synth.json").read_text()).get("complete", False),
-    ))
+    if t.get("root"):  # a real nuScenes-format folder: nothing to make
+        nus = Path(str(t.root)).expanduser().resolve()
+        if not nus.is_dir():
+            raise DataError(f"study.transfer.root={t.root}: no such folder (a nuScenes root with {t.get('version', 'v1.0-mini')}/)")
+    else:
+        nus = out / "data" / "nuscenes"
+        sim = [f"sim.{k}={v}" for k, v in (OmegaConf.to_container(t.sim, resolve=True) if t.get("sim") else {}).items()]
+        steps.append(Step(
+            "transfer data", "synth",
+            ["data", "synth", f"out={nus}", "format=nuscenes", f"frames={t.frames}", f"sensor={t.sensor}", f"seed={t.seed}",
+             f"val_fraction={t.val_fraction}", f"nuscenes.frames_per_scene={t.frames_per_scene}", *sim],
+            nus, lambda: (nus / "ragno_synth.json").is_file() and json.loads((nus / "ragno_synth.json").read_text()).get("complete", False),
+        ))
 
     runs = OmegaConf.to_container(s.runs, resolve=True)
     for name, overrides in runs.items():

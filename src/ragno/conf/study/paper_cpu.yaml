@@ -19,6 +19,9 @@ runs:                      # name -> the overrides that make it
   cam_few_merge_max: [model=cam_few, merge=max]
   cam_few_trim_uniform: [model=cam_few, trim=uniform]
   cam_few_fusion_late: [model=cam_few, fusion=late]
+  cam_few_seed1: [model=cam_few, seed=1]   # the spread between seeds: how far apart one seed's
+  cam_few_seed2: [model=cam_few, seed=2]   # comparisons must be to mean anything
+  3d_all_nocrop: [model=3d_all, augment.stages.0.enabled=false]   # full frames instead of the paper's label crop
 evals:                     # name -> runs compared in one table and figure, and eval overrides
   presets:
     title: "All eight presets by number of test layers (the paper's Table and Figure)"
@@ -36,6 +39,14 @@ evals:                     # name -> runs compared in one table and figure, and 
     title: "Fusion: none (Cam_few) vs concat (Cam3D_few) vs late, same settings"
     runs: [cam_few, cam3d_few, cam_few_fusion_late]
     overrides: [eval.layers=auto]
+  seeds:
+    title: "Seed-to-seed spread: Cam_few trained with seeds 0, 1 and 2 (same data)"
+    runs: [cam_few, cam_few_seed1, cam_few_seed2]
+    overrides: ["eval.layers=[64,8]"]
+  crop:
+    title: "Training on the paper's 256 x 256 label crops vs on full frames (3D_all, flip and jitter kept)"
+    runs: [3d_all, 3d_all_nocrop]
+    overrides: ["eval.layers=[64,8]"]
   transfer:
     title: "Transfer: KITTI-format-trained models on the nuScenes-format set (top 40, unaltered clouds)"
     runs: [pp_all, pp_few, 3d_all, 3d_few, cam3d_all, cam3d_few, cam_all, cam_few]
@@ -50,10 +61,10 @@ real:
   root: ${oc.env:RAGNO_REAL_DATA,null}   # the folder that holds kitti/ (the project's real sample frames)
   subdir: kitti
   split: trainval
-  # Full frames (no crop, no flip), 150 epochs of 3 batches of 2, gradient norm clipped at 10 (as
-  # OpenPCDet's recipes): measured, AP 1.0 for every class from epoch 99 of 200; 100 epochs without
-  # clipping left the two pedestrians at 0.
-  train: [model=cam3d_all, scale=cpu, augment=none, trainer.max_epochs=150, trainer.gradient_clip_val=10,
+  # Full frames (no crop, no flip), 200 epochs of 3 batches of 2, gradient norm clipped at 10 (as
+  # OpenPCDet's recipes). Measured: AP 1.0 for every class from epoch 99 of 200 on; 150 epochs found one
+  # of the two pedestrians; 100 epochs without clipping, neither.
+  train: [model=cam3d_all, scale=cpu, augment=none, trainer.max_epochs=200, trainer.gradient_clip_val=10,
           data.loader.batch_size=2, trainer.check_val_every_n_epoch=25, seed=0, data.loader.num_workers=0]
   eval: ["eval.layers=[64,32,16,8]"]
   predict: []
