@@ -1,6 +1,6 @@
 # ragno study: the paper's experiments end to end at one reduced scale, then the report.
-#   ragno study                          (everything: datasets, 11 trainings, 5 evaluations, report)
-#   ragno study out=study report=docs/results
+#   ragno study                          (everything: datasets, 14 trainings, the evaluations, the real-KITTI fit, report)
+#   ragno study out=outputs/study report=docs/results   (the defaults)
 #   ragno study study=tiny out=/tmp/s    (a seconds-long run of the same machinery, for tests)
 # Resumable: every finished training (runs/<name>/metrics.json) and evaluation (evals/<name>/eval.json,
 # newer than its checkpoints) is kept and skipped by a rerun; a killed training continues from its
@@ -11,7 +11,7 @@ defaults:
   - override hydra/help: ragno
   - _self_
 
-out: study           # runs/, evals/, data/ and logs go here
+out: outputs/study   # runs/, evals/, data/ and logs go here
 report: docs/results # the report (README.md + figures); null = <out>/report
 force: false         # rerun finished steps too
 
