@@ -70,6 +70,11 @@ def _mtime(p: Path) -> float:
     return p.stat().st_mtime if p.exists() else math.inf
 
 
+def _last_ckpt(out: Path, run: str) -> Path:
+    """The checkpoint of study run ``run`` that the evaluations score."""
+    return out / "runs" / run / "checkpoints" / "last.ckpt"
+
+
 def plan(cfg: DictConfig) -> list[Step]:
     """The study's steps in order (nothing runs here)."""
     s = cfg.study
@@ -104,8 +109,8 @@ def plan(cfg: DictConfig) -> list[Step]:
             d, (lambda d=d: (d / "metrics.json").is_file()),
         ))
 
-    for name, (_, ev_runs, ev) in eval_groups(cfg).items():
-        ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in ev_runs]
+    for name, (ev_runs, ev) in eval_groups(cfg).items():
+        ckpts = [_last_ckpt(out, r) for r in ev_runs]
         d = out / "evals" / name
         if ev.get("transfer"):
             where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
@@ -122,10 +127,10 @@ def plan(cfg: DictConfig) -> list[Step]:
     return steps
 
 
-def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], list[str], dict]]:
+def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
     """The evaluations of ``study.evals`` that share their data and options run as one ``ragno eval``
     over the union of their runs (each model is scored once; the report cuts each evaluation's table
-    and figure out of it). Returns step name ("presets+merge+...") -> (evaluation names, runs, options).
+    and figure out of it). Returns step name ("presets+merge+...", its evaluations) -> (runs, options).
 
     Raises:
         DataError: an evaluation names a run that ``study.runs`` does not define.
@@ -140,12 +145,13 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], list[str], dict]]
         members, union, _ = groups.setdefault(key, ([], [], ev))
         members.append(name)
         union += [r for r in ev["runs"] if r not in union]
-    return {"+".join(m): (m, u, ev) for m, u, ev in groups.values()}
+    return {"+".join(m): (u, ev) for m, u, ev in groups.values()}
 
 
-def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str) -> dict | None:
+def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Path, DictConfig]) -> dict | None:
     """Evaluation ``name``'s part of its group's eval.json: its runs' rows (and camera rows), the models
-    named as a ``ragno eval`` of those runs alone names them; None before the group has run."""
+    named as a ``ragno eval`` of those runs alone names them; None before the group has run.
+    ``configs`` caches each checkpoint's training config across the evaluations of one report."""
     import torch
 
     from ragno.inference import TrainedModel, checkpoint_config, model_names
@@ -156,11 +162,12 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str) -> dict | None:
         return None
     ev = json.loads(f.read_text())
     out = Path(str(cfg.out)).expanduser().resolve()
-    ckpts = [out / "runs" / r / "checkpoints" / "last.ckpt" for r in cfg.study.evals[name].runs]
+    ckpts = [_last_ckpt(out, r) for r in cfg.study.evals[name].runs]
     models = []
     for p in ckpts:  # their configs only: names come from the choices, no network is built
-        c = torch.load(p, map_location="cpu", weights_only=False)
-        conf = checkpoint_config(c, p)
+        if p not in configs:
+            configs[p] = checkpoint_config(torch.load(p, map_location="cpu", weights_only=False), p)
+        conf = configs[p]
         models.append(TrainedModel(module=None, cfg=conf, path=p, name=str(conf.get("preset", p.stem))))
     names = dict(zip((str(p.resolve()) for p in ckpts), model_names(models)))
 
@@ -170,7 +177,7 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str) -> dict | None:
             r["model"] = names[str(Path(r["checkpoint"]).resolve())]
         return keep
 
-    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", [])), "file": str(f)}
+    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", []))}
 
 
 def real_root(cfg: DictConfig) -> Path | None:
@@ -184,8 +191,8 @@ def real_root(cfg: DictConfig) -> Path | None:
 
 
 def real_steps(cfg: DictConfig, out: Path) -> list[Step]:
-    """The real-KITTI fit: train on ``study.real``'s frames alone (split ``fit``), then evaluate and predict
-    on the same frames. Nothing when no real folder is configured or present."""
+    """The real-KITTI fit: train on the frames of ``study.real.split`` alone (as both train and val split),
+    then evaluate and predict on the same frames. Nothing when no real folder is configured or present."""
     r, root = cfg.study.get("real"), real_root(cfg)
     if root is None:
         return []
@@ -351,13 +358,11 @@ def runs_table(steps: Sequence[Step], times: dict[str, Any]) -> list[str]:
     (``.hydra/config.yaml``), its last validation mAP (``metrics.json``) and minutes."""
     lines = ["| run | preset | network | input cell (m) | output cell (m) | width | epochs | max lr | schedule | batch "
              "| train / val frames | val mAP (%) | minutes |", "|" + "---|" * 13]
-    from omegaconf import OmegaConf as OC
-
     for st in steps:
         f = st.out / ".hydra" / "config.yaml"
         if st.kind != "train" or not f.is_file():
             continue
-        c = OC.load(f)
+        c = OmegaConf.load(f)
         m = st.out / "metrics.json"
         mAP = json.loads(m.read_text())["metrics"].get("val/mAP") if m.is_file() else None
         o = c.optim
@@ -393,6 +398,7 @@ def real_section(cfg: DictConfig, steps: Sequence[Step]) -> list[str]:
     ev = json.loads(f.read_text())
     present = [c for c in ev["classes"] if any(row["num_gt"].get(c, 0) for row in ev["rows"])]
     full = max(ev["rows"], key=lambda row: row["layers"] or 10**9)  # the most layers (null = unaltered)
+
     def objects(n: int) -> str:
         return f"{n} object" + ("s" if n != 1 else "")
 
@@ -444,8 +450,9 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     from ragno.plots import ap_by_layers
     from ragno.tasks.evaluate import figure_data
 
+    configs: dict[Path, DictConfig] = {}
     for name in s.evals:
-        ev = eval_of(cfg, steps, str(name))
+        ev = eval_of(cfg, steps, str(name), configs)
         if ev is None:
             continue
         evals[str(name)] = ev
