@@ -36,3 +36,27 @@ def test_regression_head() -> None:
     head = RegressionHead((64, 32, 16), hidden=16, merge="softmax")
     assert head(_pyramid()).shape == (2, 3, 16, 16)
     assert head.out_channels == 3
+
+
+def test_regression_head_log_size_code() -> None:
+    """net.size=log: the third channel is exp(merged log s): positive, starting at init_side, and
+    the same code for (dx, dy) as linear."""
+    from ragno.data.errors import DataError
+
+    torch.manual_seed(0)
+    lin = RegressionHead((64, 32, 16), hidden=16, merge="softmax")
+    log = RegressionHead((64, 32, 16), hidden=16, merge="softmax", size="log", init_side=2.0)
+    for branch in log.branches:
+        assert branch[-1].bias[2].item() == pytest.approx(math.log(2.0))
+    with torch.no_grad():
+        for branch in log.branches:
+            branch[-1].weight.zero_()
+    out = log(_pyramid())
+    torch.testing.assert_close(out[:, 2], torch.full_like(out[:, 2], 2.0))
+    log.load_state_dict(lin.state_dict())
+    pyr = _pyramid()
+    a, b = lin(pyr), log(pyr)
+    torch.testing.assert_close(b[:, :2], a[:, :2])
+    torch.testing.assert_close(b[:, 2], a[:, 2].exp())
+    with pytest.raises(DataError, match="net.size"):
+        RegressionHead((64, 32, 16), size="sqrt")

@@ -107,3 +107,25 @@ def test_missing_targets_and_shape_mismatch() -> None:
         RPNLoss()(pred, _batch(torch.zeros(1, 1, 4, 4), torch.zeros(1, 3, 4, 4), torch.zeros(1, 4, 4, dtype=torch.bool)))
     with pytest.raises(DataError, match=">= 0"):
         RPNLoss(cls_weight=-1)
+
+
+def test_log_size_loss_is_relative() -> None:
+    """size="log": the side's smooth L1 is on log s, so a 25 % error costs a 1 m pedestrian what it
+    costs a 4 m car, while dx, dy are compared in metres as before."""
+    def loss_for(side: float, pred_side: float, size: str) -> float:
+        reg_t = torch.zeros(1, 3, 2, 2)
+        reg_t[0, 2, 0, 0] = side
+        reg_p = reg_t.clone()
+        reg_p[0, 2, 0, 0] = pred_side
+        pos = torch.zeros(1, 2, 2, dtype=torch.bool)
+        pos[0, 0, 0] = True
+        hm = torch.zeros(1, 1, 2, 2)
+        hm[0, 0, 0, 0] = 1.0
+        out = RPNLoss(size=size)(RPNOutput(heatmap=torch.zeros(1, 1, 2, 2), regression=reg_p), _batch(hm, reg_t, pos))
+        return float(out.reg)
+
+    assert loss_for(1.0, 1.25, "log") == pytest.approx(loss_for(4.0, 5.0, "log"), abs=1e-6)
+    assert loss_for(1.0, 1.25, "log") == pytest.approx(math.log(1.25) - 0.5 / 9, abs=1e-6)
+    assert loss_for(4.0, 5.0, "linear") == pytest.approx(1.0 - 0.5 / 9, abs=1e-6)
+    with pytest.raises(DataError, match="size"):
+        RPNLoss(size="sqrt")

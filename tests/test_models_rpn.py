@@ -144,3 +144,30 @@ def test_build_rpn_unknown_names() -> None:
         build_rpn(backbone="vgg", grid=GRID, width=8)
     with pytest.raises(DataError, match="fusion option must be"):
         build_rpn(fusion="attention", grid=GRID, width=8)
+
+
+def test_regression_merge_options() -> None:
+    """net.reg_merge: "same" is the regression head's own merge; "mean" averages its scales;
+    "heatmap" weights each scale by the softmax of the classification head's per-scale logits
+    (max over classes); all keep the heatmap of the classification head's merge."""
+    torch.manual_seed(0)
+    batch = make_batch()
+    lid = NDTEncoder(GRID, 8, 1)
+    base = RAGNORPN(None, lid, NoFusion("lidar", 8, GRID, 8, 1), "softmax", 8, 3).eval()
+    with torch.no_grad():
+        pyr = base.pyramid(batch)
+        cls = torch.stack(base.cls_head.scales(pyr))
+        reg = torch.stack(base.reg_head.scales(pyr))
+        same = base(batch)
+        torch.testing.assert_close(same.regression, base.reg_head(pyr))
+        for mode, expected in (
+            ("mean", reg.mean(dim=0)),
+            ("heatmap", (torch.softmax(cls.amax(dim=2, keepdim=True), dim=0) * reg).sum(dim=0)),
+        ):
+            net = RAGNORPN(None, lid, base.fusion, "softmax", 8, 3, reg_merge=mode).eval()
+            net.load_state_dict(base.state_dict())
+            out = net(batch)
+            torch.testing.assert_close(out.heatmap, same.heatmap)
+            torch.testing.assert_close(out.regression, expected)
+    with pytest.raises(DataError, match="reg_merge"):
+        RAGNORPN(None, lid, base.fusion, "softmax", 8, 3, reg_merge="median")

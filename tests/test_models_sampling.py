@@ -62,3 +62,54 @@ def test_empty_and_gradient() -> None:
     out.sum().backward()
     assert fmap.grad[1, :, 2, 1].tolist() == [1.0, 1.0, 1.0]
     assert fmap.grad.sum().item() == 3.0
+
+
+def test_sample_upsampled_equals_upsample_then_sample() -> None:
+    """Reading the coarse map 4 times per position gives what F.interpolate + bilinear sampling give,
+    values and gradients, for sizes divisible by 4 or not, at borders and outside them."""
+    import torch.nn.functional as F
+
+    from ragno.models.sampling import sample_upsampled
+
+    torch.manual_seed(0)
+    for (H, W), (h, w) in (((16, 20), (4, 5)), ((375, 1242), (94, 311)), ((7, 9), (2, 3))):
+        coarse = torch.randn(2, 3, h, w, dtype=torch.float64, requires_grad=True)
+        pixels = torch.rand(300, 2, dtype=torch.float64) * torch.tensor([W + 2.0, H + 2.0], dtype=torch.float64) - 1
+        pixels[:4] = torch.tensor([[0.0, 0.0], [W, H], [0.5, 0.5], [W - 0.5, H - 0.5]], dtype=torch.float64)
+        b = torch.randint(0, 2, (300,))
+        full = F.interpolate(coarse, size=(H, W), mode="bilinear", align_corners=False)
+        expected = sample_image_features(full, pixels, b)
+        got = sample_upsampled(coarse, (H, W), pixels, b)
+        # Both read positions in float32: at W = 1242 a position is exact to ~1e-4 px, values to ~1e-4.
+        torch.testing.assert_close(got, expected, rtol=0, atol=2e-4 if W > 100 else 1e-6)
+        g1 = torch.autograd.grad(expected.sum(), coarse)[0]
+        g2 = torch.autograd.grad(got.sum(), coarse)[0]
+        torch.testing.assert_close(g2, g1, rtol=0, atol=1e-4)
+    assert sample_upsampled(torch.rand(1, 2, 3, 3), (12, 12), torch.zeros(0, 2), torch.zeros(0, dtype=torch.long)).shape == (0, 2)
+
+
+def test_backbone_sample_is_its_map_sampled() -> None:
+    """ResNet18FPN.sample (no full-resolution map) equals sampling its forward output (at input_scale 1);
+    at input_scale 0.5 the network sees half-size images and the same pixels scaled."""
+    from ragno.models.backbones import ResNet18FPN
+
+    torch.manual_seed(1)
+    images = torch.rand(2, 3, 94, 310)
+    sizes = torch.tensor([[94, 310], [80, 290]])
+    pixels = torch.rand(500, 2) * torch.tensor([310.0, 94.0])
+    b = torch.randint(0, 2, (500,))
+    net = ResNet18FPN(8).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(net.sample(images, sizes, pixels, b), sample_image_features(net(images, sizes), pixels, b),
+                                   rtol=0, atol=1e-4)
+        half = ResNet18FPN(8, input_scale=0.5).eval()
+        half.load_state_dict(net.state_dict())
+        assert half.features(images, sizes).shape[-2:] == (12, 39)  # ceil(47 / 4), ceil(155 / 4)
+        out = half.sample(images, sizes, pixels, b)
+        assert out.shape == (500, 8) and torch.isfinite(out).all()
+        # The same as: downscale the (normalised) images, Up4 the map to that size, sample at the scaled pixels.
+        import torch.nn.functional as F
+
+        small = F.interpolate(half.normalize(images, sizes), size=(47, 155), mode="bilinear", align_corners=False, antialias=True)
+        up = F.interpolate(half.head(half.core(small)), size=(47, 155), mode="bilinear", align_corners=False)
+        torch.testing.assert_close(out, sample_image_features(up, pixels * torch.tensor([155 / 310, 47 / 94]), b), rtol=0, atol=1e-4)

@@ -11,6 +11,8 @@ from torch import nn
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.models.heads import PRIOR
+from ragno.models.losses import RPNLoss
 from ragno.models.rpn import RAGNORPN, check_combination
 from ragno.module import RPNModule
 
@@ -96,7 +98,11 @@ def build_network(cfg: DictConfig) -> nn.Module:
     )
     if fusion is None:
         raise DataError(f"fusion={names['fusion']} has no _target_")
-    return RAGNORPN(backbone, encoder, fusion, merge=merge, width=int(cfg.net.width), num_classes=len(cfg.data.classes))
+    return RAGNORPN(
+        backbone, encoder, fusion, merge=merge, width=int(cfg.net.width), num_classes=len(cfg.data.classes),
+        size=str(cfg.net.get("size", "linear")), prior=float(cfg.net.get("prior", PRIOR)),
+        reg_merge=str(cfg.net.get("reg_merge", "same")),
+    )
 
 
 def build_module(cfg: DictConfig) -> RPNModule:
@@ -107,6 +113,8 @@ def build_module(cfg: DictConfig) -> RPNModule:
     network = build_network(cfg)
     loss = instantiate(cfg.loss)
     _check_loss(network, loss, cfg)
+    if isinstance(loss, RPNLoss):  # the loss compares sides in the code the regression head uses
+        loss.size = str(cfg.net.get("size", "linear"))
     module = RPNModule(
         network,
         grid_from_config(cfg),

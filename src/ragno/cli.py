@@ -34,6 +34,8 @@ COMMANDS: tuple[Command, ...] = (
             "BEV AP of checkpoints by number of test laser layers: table, JSON/CSV and figure"),
     Command(("predict",), "predict", "ragno.tasks.predict:run",
             "proposals per frame in KITTI label format and JSON; pictures with viz=true"),
+    Command(("diagnose",), "diagnose", "ragno.tasks.diagnose:run",
+            "a trained network against every object of a split: peaks, wrong classes, recall, (dx, dy, s) errors"),
     Command(("study",), "study", "ragno.tasks.study:run",
             "the paper's experiments end to end (datasets, trainings, evaluations, report); resumable"),
     Command(("data", "inspect"), "inspect", "ragno.tasks.data_inspect:run",

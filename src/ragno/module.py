@@ -33,6 +33,23 @@ def boxes_on_grid(boxes: Sequence[Boxes], grid: BEVGrid) -> list[Boxes]:
     return out
 
 
+def component_grad_norms(model: nn.Module) -> dict[str, torch.Tensor]:
+    """L2 norm of the gradients of each direct child of ``model`` that has any, and ``total`` over all
+    (0-dim tensors, float32); children without gradients (frozen, unused) are left out."""
+    out: dict[str, torch.Tensor] = {}
+    squares = []
+    for name, child in model.named_children():
+        grads = [p.grad.detach().float() for p in child.parameters() if p.grad is not None]
+        if not grads:
+            continue
+        sq = torch.stack([g.pow(2).sum() for g in grads]).sum()
+        out[name] = sq.sqrt()
+        squares.append(sq)
+    if squares:
+        out["total"] = torch.stack(squares).sum().sqrt()
+    return out
+
+
 class RPNModule(L.LightningModule):
     """Training and validation of a region proposal network.
 
@@ -95,6 +112,13 @@ class RPNModule(L.LightningModule):
         )
         self.log("loss", loss.total, batch_size=batch.size, prog_bar=True, logger=False)
         return loss.total
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """Log the gradient norm of each component (``grad/<child>``, e.g. grad/backbone, grad/fusion,
+        grad/cls_head) and of all parameters (``grad/total``), before clipping: which part learns."""
+        norms = component_grad_norms(self.model)
+        if norms:
+            self.log_dict({f"grad/{k}": v for k, v in norms.items()}, on_step=True, on_epoch=False, batch_size=1)
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         out = self.model(batch)

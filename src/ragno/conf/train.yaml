@@ -23,6 +23,10 @@ net:
   width: 64           # w: channels of the per-voxel features, FPN cores (base) and heads
   layers: 2           # linear layers of the encoder and the fusion
   modality: image     # fusion=none: which modality reaches the BEV (image: Cam, lidar: 3D)
+  prior: 0.01         # the classification head's starting score (RetinaNet's 0.01; CenterPoint's bias -2.19 is 0.1)
+  reg_merge: same     # the regression head's merge of its scales: same (its merge op, the paper) | heatmap | mean
+  size: linear        # the regression head's side code: linear (s in m, the paper) | log (log s, CenterPoint's;
+                      # the heatmap loss then compares log sides)
 optim:
   lr: 1.0e-3          # one-cycle maximum
   weight_decay: 0.0
@@ -31,6 +35,9 @@ optim:
   schedule: null      # one_cycle | step | constant; null: one_cycle (optim.one_cycle=true) or constant
   step_epochs: 15     # schedule=step: lr *= gamma every step_epochs epochs (PointPillars: 0.8 every 15)
   gamma: 0.8
+targets:              # the class heatmaps' Gaussians (CenterNet's radius, ragno.data.targets)
+  min_overlap: 0.1    # IoU of the radius formula
+  min_radius: 2       # smallest radius, in output cells
 loss:
   _target_: ragno.models.losses.RPNLoss
   cls_weight: 1.0

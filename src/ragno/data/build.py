@@ -61,7 +61,13 @@ def build_voxelizer(cfg: DictConfig) -> Voxelizer:
 
 
 def build_targets(cfg: DictConfig) -> TargetBuilder:
-    return TargetBuilder(grid_from_config(cfg), num_classes=len(cfg.data.classes))
+    """The target builder on the config's grid; ``targets.min_overlap`` / ``targets.min_radius`` when
+    the config has them (checkpoints written before they existed get CenterNet's 0.1 and 2)."""
+    t = cfg.get("targets") or {}
+    return TargetBuilder(
+        grid_from_config(cfg), num_classes=len(cfg.data.classes),
+        min_overlap=float(t.get("min_overlap", 0.1)), min_radius=int(t.get("min_radius", 2)),
+    )
 
 
 def build_dataset(cfg: DictConfig, split: str, train: bool = False, eval_trim: Stage | None = None) -> PipelineDataset:

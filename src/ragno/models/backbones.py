@@ -8,6 +8,9 @@ feature of image pixel (i, j) is at map pixel (i, j) (``sampling.py`` reads it a
   first convolution's own zero padding sees at a real image border.
 * "Up4" is a bilinear resize (align_corners=False) to exactly the input size: x4 when H and W are
   divisible by 4, and still pixel-aligned when they are not (a full KITTI frame, 375 x 1242).
+  ``sample`` gives the Up4 map's bilinear samples at the main pixels without making that map
+  (``sampling.sample_upsampled``: the same values, a fraction of the time and memory); the network
+  uses it, ``forward`` keeps the whole map for the backbone contract and pictures.
 * ImageNet weights come only from a local file the user names, in torchvision's resnet18
   state-dict format (``imagenet_state_dict`` maps its names onto ``FPNCore``); nothing is downloaded.
 """
@@ -25,6 +28,7 @@ from torch import Tensor, nn
 from ragno.data.errors import DataError
 from ragno.models.fpn import FPNCore, FPNHead
 from ragno.models.merge import MergeFn
+from ragno.models.sampling import sample_upsampled
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -102,13 +106,20 @@ class ResNet18FPN(nn.Module):
         width: w; the paper's 64 (Res1..Res4: w..8w channels; output: w channels).
         merge: the RGB feature head's merge op ("max", "softmax" or a callable).
         weights: optional path of a torchvision resnet18 ImageNet state-dict file (needs width 64).
+        input_scale: the images are resized by this factor (antialiased) before the FPN core, and the
+            main pixels with them: the paper's 1; the CPU scale halves them as it halves the grid.
 
     Attributes:
         out_channels: channels of the output map (= width).
     """
 
-    def __init__(self, width: int = 64, merge: str | MergeFn = "softmax", weights: str | Path | None = None) -> None:
+    def __init__(
+        self, width: int = 64, merge: str | MergeFn = "softmax", weights: str | Path | None = None, input_scale: float = 1.0
+    ) -> None:
         super().__init__()
+        if not 0.0 < float(input_scale) <= 1.0:
+            raise DataError(f"backbone option input_scale must be in (0, 1], got {input_scale}")
+        self.input_scale = float(input_scale)
         self.core = FPNCore(3, width)
         self.head = FPNHead(self.core.out_channels, width, hidden=width, merge=merge)
         self.out_channels = width
@@ -129,8 +140,31 @@ class ResNet18FPN(nn.Module):
 
     def forward(self, images: Tensor, image_sizes: Tensor | None = None) -> Tensor:
         """RGB in [0, 1] (Tensor[B, 3, H, W]; real sizes Tensor[B, 2] (h, w)) -> Tensor[B, width, H, W]."""
+        return F.interpolate(self.features(images, image_sizes), size=images.shape[-2:], mode="bilinear", align_corners=False)
+
+    def scaled_size(self, images: Tensor) -> tuple[int, int]:
+        """(H', W'): the size the network sees the images at (``input_scale`` of theirs, at least 1 pixel)."""
+        H, W = images.shape[-2:]
+        if self.input_scale == 1.0:
+            return int(H), int(W)
+        return max(1, round(H * self.input_scale)), max(1, round(W * self.input_scale))
+
+    def features(self, images: Tensor, image_sizes: Tensor | None = None) -> Tensor:
+        """The RGB feature head's map before Up4: Tensor[B, width, ~H'/4, ~W'/4] (``scaled_size``)."""
         if images.ndim != 4 or images.shape[1] != 3:
             raise DataError(f"ResNet18FPN: images must be [B, 3, H, W], got {tuple(images.shape)}")
         x = self.normalize(images, image_sizes)
-        feats = self.head(self.core(x))
-        return F.interpolate(feats, size=images.shape[-2:], mode="bilinear", align_corners=False)
+        if self.input_scale != 1.0:  # antialiased downscale; the padding stays 0 (the mean colour)
+            x = F.interpolate(x, size=self.scaled_size(images), mode="bilinear", align_corners=False, antialias=True)
+        return self.head(self.core(x))
+
+    def sample(self, images: Tensor, image_sizes: Tensor | None, pixels: Tensor, batch_index: Tensor) -> Tensor:
+        """Bilinear samples of the Up4 map at the main ``pixels`` (of the original images), without
+        making that map (``sampling.sample_upsampled``): Tensor[V, width]. At ``input_scale`` 1 these
+        are exactly ``sample_image_features(self(images, image_sizes), pixels, batch_index)``;
+        otherwise the pixels are scaled into the smaller image the network saw."""
+        size = self.scaled_size(images)
+        if size != tuple(images.shape[-2:]):
+            H, W = images.shape[-2:]
+            pixels = pixels.to(torch.float32) * pixels.new_tensor([size[1] / W, size[0] / H], dtype=torch.float32)
+        return sample_upsampled(self.features(images, image_sizes), size, pixels, batch_index)

@@ -161,9 +161,12 @@ class FPNHead(nn.Module):
                 nn.init.normal_(branch[-1].weight, std=0.01)
                 nn.init.constant_(branch[-1].bias, prior_bias)
 
-    def forward(self, pyramid: Sequence[Tensor]) -> Tensor:
+    def scales(self, pyramid: Sequence[Tensor]) -> list[Tensor]:
+        """Each scale's output before the merge, resized to the finest map: S x Tensor[B, out_channels, H4, W4]."""
         if len(pyramid) != len(self.branches):
             raise ValueError(f"FPNHead expects {len(self.branches)} maps, got {len(pyramid)}")
         ref = pyramid[-1]
-        outs = [up_to(branch(x), ref, mode="bilinear") for branch, x in zip(self.branches, pyramid)]
-        return self.merge(outs)
+        return [up_to(branch(x), ref, mode="bilinear") for branch, x in zip(self.branches, pyramid)]
+
+    def forward(self, pyramid: Sequence[Tensor]) -> Tensor:
+        return self.merge(self.scales(pyramid))

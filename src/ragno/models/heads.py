@@ -5,6 +5,10 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import torch
+from torch import Tensor, nn
+
+from ragno.data.errors import DataError
 from ragno.models.fpn import FPNHead
 from ragno.models.merge import MergeFn
 
@@ -15,7 +19,7 @@ PRIOR = 0.01
 def prior_bias(prior: float = PRIOR) -> float:
     """Logit whose sigmoid is ``prior``: -log((1 - prior) / prior), -4.595 for 0.01."""
     if not 0.0 < prior < 1.0:
-        raise ValueError(f"prior must be in (0, 1), got {prior}")
+        raise DataError(f"net.prior (the starting score) must be in (0, 1), got {prior}")
     return -math.log((1.0 - prior) / prior)
 
 
@@ -33,12 +37,46 @@ class ClassificationHead(FPNHead):
         self.num_classes = num_classes
 
 
+#: How the regression head's third channel encodes the side s: "linear" (s itself, the paper) or
+#: "log" (log s, exponentiated after the merge: CenterPoint's log sizes, one scale for every class).
+SIZE_CODES = ("linear", "log")
+#: Largest log-side the "log" code exponentiates (e^6 = 403 m): a bound against overflow only.
+MAX_LOG_SIDE = 6.0
+
+
 class RegressionHead(FPNHead):
     """(dx, dy, s) in metres at every cell: [out16, out8, out4] -> Tensor[B, 3, H4, W4].
 
     dx = x_cell - x, dy = y_cell - y (object centre relative to the cell centre), s = the side of
-    the proposal square; raw values, no activation.
+    the proposal square. ``size="linear"`` (the paper): raw values, no activation. ``size="log"``:
+    the third channel is log s, merged over scales like the others and then exponentiated, so that
+    the output is still s in metres but its error is relative (a pedestrian's 1 m and a car's 4 m
+    are learned on one scale); its last convolution starts at bias log(``init_side``).
     """
 
-    def __init__(self, in_channels: Sequence[int], hidden: int = 64, merge: str | MergeFn = "softmax") -> None:
+    def __init__(
+        self,
+        in_channels: Sequence[int],
+        hidden: int = 64,
+        merge: str | MergeFn = "softmax",
+        size: str = "linear",
+        init_side: float = 2.0,
+    ) -> None:
         super().__init__(in_channels, 3, hidden, merge)
+        if size not in SIZE_CODES:
+            raise DataError(f"net.size must be one of {', '.join(SIZE_CODES)}, got {size!r}")
+        self.size = size
+        if size == "log":
+            if init_side <= 0:
+                raise DataError(f"net.init_side must be > 0 m, got {init_side}")
+            for branch in self.branches:
+                nn.init.constant_(branch[-1].bias[2], math.log(init_side))
+
+    def forward(self, pyramid: Sequence[Tensor]) -> Tensor:
+        return self.finish(super().forward(pyramid))
+
+    def finish(self, merged: Tensor) -> Tensor:
+        """The merged map in metres: the side exponentiated under ``size="log"``, else unchanged."""
+        if self.size == "linear":
+            return merged
+        return torch.cat([merged[:, :2], merged[:, 2:].clamp(max=MAX_LOG_SIDE).exp()], dim=1)

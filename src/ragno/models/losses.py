@@ -73,6 +73,10 @@ def regression_loss(pred: Tensor, target: Tensor, positive: Tensor, beta: float 
     return (sl1 * mask).sum(), mask.sum()
 
 
+#: Smallest side (m) whose log the ``size="log"`` loss takes (cells without an object have s = 0).
+MIN_SIDE = 1e-3
+
+
 class RPNLoss(nn.Module):
     """``(RPNOutput, Batch with targets) -> LossOutput``.
 
@@ -80,16 +84,28 @@ class RPNLoss(nn.Module):
         cls_weight, reg_weight: gamma_cls, gamma_reg (the paper: 1, 1).
         alpha, beta: focal loss exponents (the paper: 2, 4).
         smooth_l1_beta: where smooth L1 turns from quadratic to linear (m).
+        size: "linear": smooth L1 on s in metres (the paper); "log": on log s (``net.size=log``,
+            the regression head's log code; ``ragno.build`` sets it from ``net.size``): a 25 % error costs
+            a pedestrian what it costs a car.
     """
 
     def __init__(
-        self, cls_weight: float = 1.0, reg_weight: float = 1.0, alpha: float = 2.0, beta: float = 4.0, smooth_l1_beta: float = 1.0 / 9.0
+        self,
+        cls_weight: float = 1.0,
+        reg_weight: float = 1.0,
+        alpha: float = 2.0,
+        beta: float = 4.0,
+        smooth_l1_beta: float = 1.0 / 9.0,
+        size: str = "linear",
     ) -> None:
         super().__init__()
         if cls_weight < 0 or reg_weight < 0 or smooth_l1_beta < 0:
             raise DataError(
                 f"loss options cls_weight, reg_weight, smooth_l1_beta must be >= 0, got {cls_weight}, {reg_weight}, {smooth_l1_beta}"
             )
+        if size not in ("linear", "log"):
+            raise DataError(f"loss option size must be 'linear' or 'log' (net.size), got {size!r}")
+        self.size = size
         self.cls_weight, self.reg_weight = float(cls_weight), float(reg_weight)
         self.alpha, self.beta, self.smooth_l1_beta = float(alpha), float(beta), float(smooth_l1_beta)
 
@@ -102,7 +118,11 @@ class RPNLoss(nn.Module):
                 f"{tuple(batch.heatmap.shape)} / {tuple(batch.regression.shape)} differ: the model's grid and the targets' grid differ"
             )
         cls_sum, n = focal_loss(pred.heatmap, batch.heatmap, self.alpha, self.beta)
-        reg_sum, n_pos = regression_loss(pred.regression, batch.regression, batch.positive, self.smooth_l1_beta)
+        pred_reg, target_reg = pred.regression, batch.regression
+        if self.size == "log":  # the side's error on a log scale: relative, the same for every class
+            pred_reg = torch.cat([pred_reg[:, :2], pred_reg[:, 2:].float().clamp(min=MIN_SIDE).log()], dim=1)
+            target_reg = torch.cat([target_reg[:, :2], target_reg[:, 2:].float().clamp(min=MIN_SIDE).log()], dim=1)
+        reg_sum, n_pos = regression_loss(pred_reg, target_reg, batch.positive, self.smooth_l1_beta)
         cls = cls_sum / n.clamp(min=1)
         reg = reg_sum / n_pos.clamp(min=1)
         return LossOutput(total=self.cls_weight * cls + self.reg_weight * reg, cls=cls, reg=reg, num_positive=n)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from torch import Tensor, nn
 
 from ragno.data.errors import DataError
@@ -23,12 +24,14 @@ from ragno.data.grid import BEVGrid
 from ragno.models.backbones import ResNet18FPN
 from ragno.models.encoders import NDTEncoder, NoEncoder
 from ragno.models.fusion import ConcatFusion, LateFusion, NoFusion
-from ragno.models.heads import ClassificationHead, RegressionHead
+from ragno.models.heads import PRIOR, ClassificationHead, RegressionHead
 from ragno.models.merge import MergeFn
 from ragno.models.sampling import sample_image_features
 from ragno.structures import Batch
 
 _ABSENT = (None, "none", "null")
+#: ``net.reg_merge`` choices (``RAGNORPN``).
+REG_MERGES = ("same", "heatmap", "mean")
 _BOTH = ("concat", "late")
 
 
@@ -120,12 +123,20 @@ class RAGNORPN(nn.Module):
 
     Args:
         backbone: image branch (``images [B, 3, H, W], image_sizes [B, 2] -> Tensor[B, Ci, H, W]``,
-            attribute ``out_channels``) or None.
+            attribute ``out_channels``) or None. A backbone may also have ``sample(images,
+            image_sizes, pixels, batch_index) -> Tensor[V, Ci]``, its map's bilinear samples at the
+            main pixels, which the network then calls instead of sampling the whole map itself.
         encoder: per-voxel LiDAR encoder (``encoders.py`` contract) or None / ``NoEncoder``.
         fusion: per-voxel features -> BEV pyramid (``fusion.py`` contract).
         merge: the heads' merge op ("max", "softmax" or a callable).
         width: hidden channels of the heads (the paper: 64).
         num_classes: C, heatmap channels.
+        size: how the regression head codes the side s ("linear": the paper; "log", ``heads.py``).
+        prior: the classification head's starting score (``heads.PRIOR``).
+        reg_merge: how the regression head merges its scales: "same" (its own merge op, as the
+            classification head: the paper's FPN head), "heatmap" (weights = softmax over the scales of
+            the classification head's per-scale logits, max over classes, without gradient: the regression of the
+            scale that sees the object), or "mean".
 
     A component the fusion does not use (the encoder under fusion=none modality=image) is left out
     of the model, so that it has no parameters without gradients; ``unused`` names it.
@@ -139,8 +150,14 @@ class RAGNORPN(nn.Module):
         merge: str | MergeFn = "softmax",
         width: int = 64,
         num_classes: int = 3,
+        size: str = "linear",
+        prior: float = PRIOR,
+        reg_merge: str = "same",
     ) -> None:
         super().__init__()
+        if reg_merge not in REG_MERGES:
+            raise DataError(f"net.reg_merge must be one of {', '.join(REG_MERGES)}, got {reg_merge!r}")
+        self.reg_merge = reg_merge
         if isinstance(encoder, NoEncoder):
             encoder = None
         for attr in ("uses_image", "uses_lidar", "image_channels", "lidar_channels", "out_channels"):
@@ -154,20 +171,37 @@ class RAGNORPN(nn.Module):
         self.backbone = _match(backbone, "backbone", "image", fusion.uses_image, fusion.image_channels, fusion)
         self.encoder = _match(encoder, "encoder", "LiDAR", fusion.uses_lidar, fusion.lidar_channels, fusion)
         self.fusion = fusion
-        self.cls_head = ClassificationHead(fusion.out_channels, num_classes, hidden=width, merge=merge)
-        self.reg_head = RegressionHead(fusion.out_channels, hidden=width, merge=merge)
+        self.cls_head = ClassificationHead(fusion.out_channels, num_classes, hidden=width, merge=merge, prior=prior)
+        self.reg_head = RegressionHead(fusion.out_channels, hidden=width, merge=merge, size=size)
         self.num_classes = num_classes
 
     def forward(self, batch: Batch) -> RPNOutput:
         """Raw predictions for ``batch``: heatmap logits Tensor[B, C, NXo, NYo], regression Tensor[B, 3, NXo, NYo]."""
+        pyramid = self.pyramid(batch)
+        if self.reg_merge == "same":
+            return RPNOutput(heatmap=self.cls_head(pyramid), regression=self.reg_head(pyramid))
+        cls = torch.stack(self.cls_head.scales(pyramid))  # [S, B, C, H, W]
+        reg = torch.stack(self.reg_head.scales(pyramid))  # [S, B, 3, H, W]
+        if self.reg_merge == "mean":
+            merged = reg.mean(dim=0)
+        else:  # "heatmap": each scale's regression weighted by how sure that scale is of an object there
+            w = torch.softmax(cls.detach().float().amax(dim=2, keepdim=True), dim=0).to(reg.dtype)
+            merged = (w * reg).sum(dim=0)
+        return RPNOutput(heatmap=self.cls_head.merge.fn(cls), regression=self.reg_head.finish(merged))
+
+    def pyramid(self, batch: Batch) -> list[Tensor]:
+        """The BEV feature pyramid [out16, out8, out4] the heads read (``fusion.py`` contract)."""
         image_features = lidar_features = None
         if self.backbone is not None:
-            image_map = self.backbone(batch.images, batch.image_sizes)
-            image_features = sample_image_features(image_map, batch.main_pixels, batch.voxel_coords[:, 0])
+            sample = getattr(self.backbone, "sample", None)
+            if callable(sample):  # the backbone reads its own map at the pixels (ResNet18FPN: without making it)
+                image_features = sample(batch.images, batch.image_sizes, batch.main_pixels, batch.voxel_coords[:, 0])
+            else:
+                image_map = self.backbone(batch.images, batch.image_sizes)
+                image_features = sample_image_features(image_map, batch.main_pixels, batch.voxel_coords[:, 0])
         if self.encoder is not None:
             lidar_features = self.encoder(batch)
-        pyramid = self.fusion(image_features, lidar_features, batch.voxel_coords, batch.size)
-        return RPNOutput(heatmap=self.cls_head(pyramid), regression=self.reg_head(pyramid))
+        return self.fusion(image_features, lidar_features, batch.voxel_coords, batch.size)
 
 
 def build_rpn(

@@ -235,23 +235,45 @@ def run_step(step: Step) -> float:
     return seconds
 
 
-def run(cfg: DictConfig) -> Path:
-    """Entry point of ``ragno study``: runs what is not done yet, then writes the report."""
-    out = Path(str(cfg.out)).expanduser().resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    steps = plan(cfg)
+def run_steps(
+    steps: Sequence[Step], out: Path, force: bool, skip: Callable[[Step], str | None] = lambda st: None, accumulate: bool = False
+) -> dict[str, Any]:
+    """Run the steps not done yet (all with ``force``), in order, recording each one's seconds and
+    command in ``out/times.json``; ``skip(step)`` may give a reason to pass a step over this time.
+    ``accumulate``: a training's seconds add to what an earlier, killed invocation recorded. Returns the times."""
     times_path = out / TIMES
     times = json.loads(times_path.read_text()) if times_path.is_file() else {}
     console = wide_console()
     for i, step in enumerate(steps, 1):
         key = f"{step.kind}/{step.name}"
-        if step.done() and not cfg.force:
+        if step.done() and not force:
             console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: done, kept ({step.out})")
             continue
+        reason = skip(step)
+        if reason:
+            console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {reason}")
+            continue
         console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: running (log {step.log})")
-        times[key] = {"seconds": run_step(step), "command": step.command}
+        seconds = run_step(step)
+        before = times.get(key, {}).get("seconds", 0.0) if accumulate and step.kind == "train" else 0.0
+        times[key] = {"seconds": before + seconds, "command": step.command}
         write_json(times_path, times)
-        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {times[key]['seconds'] / 60:.1f} min")
+        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {seconds / 60:.1f} min")
+    return times
+
+
+def run(cfg: DictConfig) -> Path:
+    """Entry point of ``ragno study``: runs what is not done yet, then writes the report.
+    A study of ``kind: learning`` (arms x seeds, ``conf/study/learning.yaml``) runs ``ragno.tasks.learning``."""
+    if cfg.study.get("kind", "paper") == "learning":
+        from ragno.tasks import learning
+
+        return learning.run(cfg)
+    out = Path(str(cfg.out)).expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    steps = plan(cfg)
+    times = run_steps(steps, out, bool(cfg.force))
+    console = wide_console()
     report = Path(str(cfg.report)).expanduser() if cfg.report else out / "report"
     path = write_report(cfg, steps, times, report)
     console.print(f"study {cfg.study.name}: report {path}")

@@ -5,3 +5,4 @@ _target_: ragno.models.backbones.ResNet18FPN
 name: resnet18_fpn
 width: ${net.width}
 weights: null
+input_scale: 1.0   # images resized by this factor before the FPN core (scale=cpu: 0.5)
