@@ -103,3 +103,35 @@ def test_component_grad_norms() -> None:
     assert math.isclose(float(norms["a"]), math.sqrt(8), rel_tol=1e-6)
     assert math.isclose(float(norms["b"]), 7.0, rel_tol=1e-6)
     assert math.isclose(float(norms["total"]), math.sqrt(57), rel_tol=1e-6)
+
+
+def test_ragno_diagnose_end_to_end(tiny_synthetic_root, tmp_path) -> None:
+    """``ragno diagnose`` on a trained checkpoint: one record per class object on the grid of the split,
+    the summary and the pictures written, the training run's gradient norms read back."""
+    import json
+
+    from conftest import tiny_data_overrides, train_tiny
+
+    from ragno.cli import main
+    from ragno.data.build import build_dataset
+    from ragno.data.grid import BEVGrid
+    from ragno.inference import load_model
+
+    tiny_checkpoint = train_tiny(tiny_synthetic_root, tmp_path / "run", "model=3d_all", "trainer.log_every_n_steps=1")
+    out = tmp_path / "diag"
+    rc = main(["diagnose", f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "split=train", "pictures=1",
+               f"hydra.run.dir={out}"])
+    assert rc == 0
+    d = json.loads((out / "diagnose.json").read_text())
+    model = load_model(tiny_checkpoint)
+    grid: BEVGrid = model.grid
+    ds = build_dataset(model.cfg, "train")
+    items = [ds[i] for i in range(len(ds))]
+    expected = sum(int(((it.sample.boxes.label >= 0) & grid.inside(it.sample.boxes.center[:, :2])).sum()) for it in items)
+    assert len(d["objects"]) == expected == d["summary"]["all"]["objects"] > 0
+    assert sum(d["summary"][c]["objects"] for c in model.classes) == expected
+    assert d["frames"] == len(ds)
+    assert len(list((out / "heatmaps").glob("*.png"))) == 1
+    assert {"cls_head", "reg_head", "total"} <= set(d["grad_norms"]) and all(v > 0 for _, v in d["grad_norms"]["total"])
+    rc = main(["diagnose", f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "frames=0", f"hydra.run.dir={out}"])
+    assert rc == 2

@@ -23,8 +23,8 @@ def test_plan_expands_arms_into_seeds(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path / "o", tmp_path / "r")
     steps = learning.plan(cfg)
     names = [(s.kind, s.name) for s in steps]
-    assert names == [("train", "base/seed0"), ("train", "base/seed1"), ("train", "log/seed0"),
-                     ("eval", "base"), ("eval", "log"), ("diagnose", "base")]
+    assert names == [("train", "base/seed0"), ("train", "base/seed1"), ("eval", "base"), ("diagnose", "base"),
+                     ("train", "log/seed0"), ("eval", "log")]
     train = {s.name: s for s in steps if s.kind == "train"}
     assert "seed=1" in train["base/seed1"].args and "net.size=log" in train["log/seed0"].args
     assert train["base/seed1"].out == (tmp_path / "o").resolve() / "runs" / "base" / "seed1"

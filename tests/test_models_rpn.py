@@ -171,3 +171,19 @@ def test_regression_merge_options() -> None:
             torch.testing.assert_close(out.regression, expected)
     with pytest.raises(DataError, match="reg_merge"):
         RAGNORPN(None, lid, base.fusion, "softmax", 8, 3, reg_merge="median")
+
+
+def test_grad_components_cover_every_parameter_once() -> None:
+    from ragno.module import component_grad_norms
+
+    for name, kw in CONFIGS.items():
+        net = build_rpn(**kw, width=8, grid=GRID)
+        parts = net.grad_components()
+        ids = [id(p) for ps in parts.values() for p in ps]
+        assert len(ids) == len(set(ids)) and set(ids) == {id(p) for p in net.parameters()}, name
+        assert ("image_branch" in parts) == (kw["backbone"] != "none") and "bev_core" in parts
+        out = net(make_batch())
+        RPNLoss()(out, make_batch()).total.backward()
+        norms = component_grad_norms(net)
+        total = torch.stack([p.grad.pow(2).sum() for p in net.parameters() if p.grad is not None]).sum().sqrt()
+        torch.testing.assert_close(norms["total"], total)

@@ -34,12 +34,18 @@ def boxes_on_grid(boxes: Sequence[Boxes], grid: BEVGrid) -> list[Boxes]:
 
 
 def component_grad_norms(model: nn.Module) -> dict[str, torch.Tensor]:
-    """L2 norm of the gradients of each direct child of ``model`` that has any, and ``total`` over all
-    (0-dim tensors, float32); children without gradients (frozen, unused) are left out."""
+    """L2 norm of the gradients of each component of ``model`` that has any, and ``total`` over all
+    (0-dim tensors, float32). Components: ``model.grad_components()`` (name -> parameters) when the
+    model has it (R-AGNO-RPN: image_branch, encoder, fusion, bev_core, cls_head, reg_head), else its
+    direct children; components without gradients (frozen, unused) are left out."""
+    if callable(getattr(model, "grad_components", None)):
+        parts = dict(model.grad_components())
+    else:
+        parts = {name: list(child.parameters()) for name, child in model.named_children()}
     out: dict[str, torch.Tensor] = {}
     squares = []
-    for name, child in model.named_children():
-        grads = [p.grad.detach().float() for p in child.parameters() if p.grad is not None]
+    for name, params in parts.items():
+        grads = [p.grad.detach().float() for p in params if p.grad is not None]
         if not grads:
             continue
         sq = torch.stack([g.pow(2).sum() for g in grads]).sum()

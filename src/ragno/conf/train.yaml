@@ -42,6 +42,7 @@ loss:
   _target_: ragno.models.losses.RPNLoss
   cls_weight: 1.0
   reg_weight: 1.0
+label_crop: true      # train on the paper's 256 x 256 label crops (augment stage 0); false: whole frames (scale=cpu)
 top_k: 20             # proposals per sample (KITTI 20, nuScenes 40)
 seed: 0
 ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);

@@ -23,6 +23,7 @@ from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.models.backbones import ResNet18FPN
 from ragno.models.encoders import NDTEncoder, NoEncoder
+from ragno.models.fpn import FPNCore
 from ragno.models.fusion import ConcatFusion, LateFusion, NoFusion
 from ragno.models.heads import PRIOR, ClassificationHead, RegressionHead
 from ragno.models.merge import MergeFn
@@ -188,6 +189,22 @@ class RAGNORPN(nn.Module):
             w = torch.softmax(cls.detach().float().amax(dim=2, keepdim=True), dim=0).to(reg.dtype)
             merged = (w * reg).sum(dim=0)
         return RPNOutput(heatmap=self.cls_head.merge.fn(cls), regression=self.reg_head.finish(merged))
+
+    def grad_components(self) -> dict[str, list[nn.Parameter]]:
+        """The parameters of each part, for gradient norms per component (``module.component_grad_norms``):
+        image_branch, encoder, fusion (per-voxel layers and merges), bev_core (the BEV FPN cores),
+        cls_head, reg_head; parts the model does not have are left out."""
+        core = [p for m in self.fusion.modules() if isinstance(m, FPNCore) for p in m.parameters()]
+        in_core = {id(p) for p in core}
+        parts = {
+            "image_branch": list(self.backbone.parameters()) if self.backbone is not None else [],
+            "encoder": list(self.encoder.parameters()) if self.encoder is not None else [],
+            "fusion": [p for p in self.fusion.parameters() if id(p) not in in_core],
+            "bev_core": core,
+            "cls_head": list(self.cls_head.parameters()),
+            "reg_head": list(self.reg_head.parameters()),
+        }
+        return {k: v for k, v in parts.items() if v}
 
     def pyramid(self, batch: Batch) -> list[Tensor]:
         """The BEV feature pyramid [out16, out8, out4] the heads read (``fusion.py`` contract)."""

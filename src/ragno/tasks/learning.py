@@ -4,12 +4,15 @@ A study of ``kind: learning`` (``conf/study/learning.yaml``) asks questions abou
 learn; each question compares arms (a name and the training overrides that make it), and each arm
 trains once per seed. Steps, each its own ``python -m ragno.cli`` process as in ``ragno study``:
 
-1. one ``ragno train`` per arm and seed into ``<out>/runs/<arm>/seed<k>`` (``ckpt_path=last``: a
-   killed run goes on from its last checkpoint); done when its ``metrics.json`` exists;
-2. one ``ragno eval`` per arm over its seeds' checkpoints at ``study.eval_layers`` (``<out>/evals/<arm>``);
+arm by arm, in the order of ``study.arms``:
+
+1. one ``ragno train`` per seed into ``<out>/runs/<arm>/seed<k>`` (``ckpt_path=last``: a killed
+   run goes on from its last checkpoint); done when its ``metrics.json`` exists;
+2. one ``ragno eval`` over its seeds' checkpoints at ``study.eval_layers`` (``<out>/evals/<arm>``);
    done when its ``eval.json`` is newer than every checkpoint it scores;
-3. ``ragno diagnose`` of the first seed of each arm in ``study.diagnose`` on its training frames;
-4. the report, ``<report>/learning.md``: one table per question (each arm's AP per class and mAP
+3. for the arms of ``study.diagnose``: ``ragno diagnose`` of its first seed on its training frames;
+
+then the report, ``<report>/learning.md``: one table per question (each arm's AP per class and mAP
    at every test layer count as mean +- standard deviation over its seeds, with n, and the
    minutes per run), the diagnoses, a figure of validation mAP per epoch (mean over seeds, band:
    min to max) for the arms of ``study.curves``, and the commands.
@@ -85,7 +88,9 @@ def plan(cfg: DictConfig) -> list[Step]:
     table = arms(cfg)
     steps: list[Step] = []
     train = _list(cfg.study.train)
-    for name, arm in table.items():
+    layers = "[" + ",".join(str(int(v)) for v in OmegaConf.to_container(cfg.study.get("eval_layers", [64, 8]))) + "]"
+    diagnose = _list(cfg.study.get("diagnose"))
+    for name, arm in table.items():  # each arm's trainings, then its evaluation (and diagnosis)
         for seed in arm["seeds"]:
             d = run_path(out, name, seed)
             steps.append(Step(
@@ -94,8 +99,6 @@ def plan(cfg: DictConfig) -> list[Step]:
                  "ckpt_path=last", "trainer.enable_progress_bar=false"],
                 d, (lambda d=d: (d / "metrics.json").is_file()),
             ))
-    layers = "[" + ",".join(str(int(v)) for v in OmegaConf.to_container(cfg.study.get("eval_layers", [64, 8]))) + "]"
-    for name, arm in table.items():
         ckpts = [run_path(out, name, s) / "checkpoints" / "last.ckpt" for s in arm["seeds"]]
         d = out / "evals" / name
         steps.append(Step(
@@ -104,15 +107,14 @@ def plan(cfg: DictConfig) -> list[Step]:
              f"hydra.run.dir={d}"],
             d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
         ))
-    for name in _list(cfg.study.get("diagnose")):
-        arm = table[name]
-        ckpt = run_path(out, name, arm["seeds"][0]) / "checkpoints" / "last.ckpt"
-        d = out / "diagnose" / name
-        steps.append(Step(
-            name, "diagnose",
-            ["diagnose", f"ckpt={ckpt}", *_data(cfg, out, arm), "split=train", "pictures=2", f"hydra.run.dir={d}"],
-            d, (lambda d=d, ckpt=ckpt: _mtime(d / "diagnose.json") != math.inf and _mtime(d / "diagnose.json") > _mtime(ckpt)),
-        ))
+        if name in diagnose:
+            ckpt = ckpts[0]
+            d = out / "diagnose" / name
+            steps.append(Step(
+                name, "diagnose",
+                ["diagnose", f"ckpt={ckpt}", *_data(cfg, out, arm), "split=train", "pictures=2", f"hydra.run.dir={d}"],
+                d, (lambda d=d, ckpt=ckpt: _mtime(d / "diagnose.json") != math.inf and _mtime(d / "diagnose.json") > _mtime(ckpt)),
+            ))
     for st in steps:
         st.log = st.out.parent / f"{st.out.name}.log"
     return steps

@@ -8,7 +8,7 @@ stages:
     height: 256
     volume_power: 1.0   # selection weight volume^-volume_power (0 = uniform)
     max_shift: 0.5      # largest shift, fraction of the crop size (<= 0.5 keeps the label inside)
-    enabled: true
+    enabled: ${oc.select:label_crop,true}   # train.yaml's label_crop (scale=cpu: false, whole frames)
   - _target_: ragno.data.augment.HorizontalFlip
     p: 0.5
   - _target_: ragno.data.augment.ColorJitter

@@ -1,14 +1,27 @@
 # @package _global_
-# A scaled-down model and grid for CPU runs: 0.125 m cells (400 x 400 input, 100 x 100 output cells
-# of 0.5 m), width 16, 8 epochs, one-cycle max lr 3e-3. The same code and components as the paper's
-# scale. Measured for the default `ragno train` (250 synthetic frames, Cam_few) on this 2-core CPU:
-# 9.1 min with the data generation, validation AP Car 17 %; 0.25 m cells (1 m output cells) trained
-# in 6.5 min but reached Car 8 %, and 10 epochs at 0.125 m (Car 29-37 %) take over 11 minutes.
+# A scaled-down model, grid and recipe for CPU runs, the same code and components as the paper's
+# scale: 0.125 m cells (400 x 400 input, 100 x 100 output cells of 0.5 m), width 16, images at half
+# resolution, 8 epochs. Decisions (measured in docs/results/learning.md, `ragno study study=learning`):
+# - whole frames instead of the paper's 256 x 256 label crops (label_crop=false: the crop's narrow
+#   frustum leaves a step a few objects, which 8 epochs cannot make up for); flip and jitter stay;
+# - images at half resolution (backbone.input_scale=0.5), as the grid is half the paper's: whole
+#   frames at full resolution would triple the image branch's time;
+# - one-cycle max lr 3e-3 with a short warm-up (optim.pct_start=0.1 instead of 0.3: nothing learned in
+#   the first 2.4 epochs) and the gradient norm clipped at 10 (trainer.gradient_clip_val; the first steps'
+#   norms reach ~90 and the validation loss spiked at the one-cycle peak without it);
+# - the side regressed as log s (net.size=log; one relative scale for 1 m pedestrians and 4 m cars).
+# PointPillars keeps its own CPU recipe (conf/arch/scale/pointpillars_cpu.yaml).
+label_crop: false
 voxel:
   cell: 0.125
 net:
   width: 16
+  size: log
+backbone:
+  input_scale: 0.5
 optim:
   lr: 3.0e-3
+  pct_start: 0.1
 trainer:
   max_epochs: 8
+  gradient_clip_val: 10

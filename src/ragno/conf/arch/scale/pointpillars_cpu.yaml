@@ -12,6 +12,8 @@ voxel:
   out_stride: 2
 arch:
   bn_momentum: 0.1
+trainer:
+  gradient_clip_val: null   # the original recipe as before (scale=cpu clips R-AGNO-RPN's gradients)
 optim:
   lr: 2.0e-3
   weight_decay: 1.0e-4

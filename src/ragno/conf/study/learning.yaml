@@ -1,0 +1,60 @@
+# The learning study of docs/results/learning.md: why R-AGNO-RPN trailed PointPillars at the CPU
+# scale, and the recipe that fixed it. Every arm trains on the same 250 synthetic frames (200 train /
+# 50 val) at scale=cpu (whose recipe this study settled) plus the arm's overrides; the "paper recipe"
+# overrides put back what scale=cpu changed. Resumable: `ragno study study=learning` again continues.
+#   ragno study study=learning out=outputs/learning report=docs/results
+#   ragno study study=learning study.only=[3d_all,pp_all]        (just those arms, then the report)
+name: learning
+kind: learning
+data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
+train: [scale=cpu]
+seeds: [0, 1, 2]
+eval_layers: [64, 8]
+arms:
+  # The recipe against PointPillars, three seeds each (the targets).
+  3d_all: [model=3d_all]
+  pp_all: [model=pp_all]
+  cam_few: [model=cam_few]
+  cam3d_few: [model=cam3d_few]
+  # tests/test_learning.py's AP-floor run (48 small frames, 30 epochs, one thread), over seeds: the floor.
+  floor_3d_all:
+    overrides: [model=3d_all, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
+    data: [data=synthetic, data.frames=48, data.val_fraction=0.25, data.workers=1, data.sim.image_width=310,
+           data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
+  # The other presets, one seed.
+  3d_few: {overrides: [model=3d_few], seeds: [0]}
+  cam_all: {overrides: [model=cam_all], seeds: [0]}
+  cam3d_all: {overrides: [model=cam3d_all], seeds: [0]}
+  pp_few: {overrides: [model=pp_few], seeds: [0]}
+  # Before: 3D_all with the paper's recipe (the state before this study); then one change at a time put back.
+  3d_all_paper: {overrides: [model=3d_all, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null, net.size=linear],
+                 seeds: [0]}
+  3d_all_crop: {overrides: [model=3d_all, label_crop=true], seeds: [0]}
+  3d_all_warmup30: {overrides: [model=3d_all, optim.pct_start=0.3], seeds: [0]}
+  3d_all_noclip: {overrides: [model=3d_all, trainer.gradient_clip_val=null], seeds: [0]}
+  3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
+  # Is something wrong? Fit 20 training frames (no augmentation, 100 epochs), scored on those frames.
+  overfit20:
+    overrides: [model=3d_all, augment=none, trainer.max_epochs=100, trainer.check_val_every_n_epoch=25]
+    data: [data=synthetic, data.frames=25, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
+    eval_split: train
+    seeds: [0]
+questions:
+  targets:
+    title: "The recipe against PointPillars (scale=cpu, 8 epochs)"
+    text: >
+      The targets: 3D_all mAP >= PP_all's; Cam_few and Cam3D_few >= 0.9 x PP_all's; Pedestrian and Cyclist
+      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points.
+    arms: [pp_all, 3d_all, cam_few, cam3d_few, pp_few, 3d_few, cam_all, cam3d_all]
+  recipe:
+    title: "What changed: 3D_all with the paper's recipe, then each change of scale=cpu taken back alone"
+    arms: [3d_all_paper, 3d_all, 3d_all_crop, 3d_all_warmup30, 3d_all_noclip, 3d_all_linear]
+  overfit:
+    title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
+    arms: [overfit20]
+  floor:
+    title: "The AP-floor test's training (tests/test_learning.py: 48 small frames, 30 epochs), over seeds"
+    arms: [floor_3d_all]
+curves: [pp_all, 3d_all, cam_few, cam3d_few, 3d_all_paper]
+diagnose: [3d_all, 3d_all_paper]
+discussion: docs/results/learning_discussion.md
