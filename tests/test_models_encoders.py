@@ -66,3 +66,14 @@ def test_bad_features_and_options() -> None:
         NDTEncoder(width=8)(_batch(torch.rand(2, 12), torch.ones(2), torch.zeros(2, 3, dtype=torch.long)))
     with pytest.raises(DataError, match="z_scale"):
         NDTEncoder(z_scale=0.0)
+
+
+def test_subcell_inputs_place_the_mean_inside_its_output_cell() -> None:
+    from ragno.data.grid import BEVGrid
+    from ragno.models.encoders import subcell_inputs
+
+    grid = BEVGrid(x_range=(0.0, 8.0), y_range=(-4.0, 4.0), cell=0.25, out_stride=4)  # output cells of 1 m
+    feats = torch.zeros(3, 15)
+    feats[:, 0:2] = torch.tensor([[0.5, 0.5], [2.9, -3.2], [7.99, 3.0]])
+    out = subcell_inputs(feats, grid)
+    torch.testing.assert_close(out, torch.tensor([[0.0, 0.0], [0.4, 0.3], [0.49, -0.5]]), rtol=0, atol=1e-5)

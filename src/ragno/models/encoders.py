@@ -20,6 +20,12 @@ log count (1)          log(num_points): the density, which falls with range and 
 cell position (2)      cell centre mapped to [-1, 1] over the grid's x and y ranges: where the
                        voxel is (range), which the relative means above no longer say
 =====================  =======================================================================
+
+``subcell=True`` (an option, off by default) adds 2 inputs: the voxel's mean x, y relative to the
+centre of the *output* cell it falls in, over the output cell's side (in [-0.5, 0.5]): where inside
+the output cell the points lie, which is what the (dx, dy) regression asks for and what the
+stride-4 Base (a strided 7x7 convolution and a max-pool) otherwise has to infer from the input
+cells' phase.
 """
 
 from __future__ import annotations
@@ -77,19 +83,39 @@ class NDTEncoder(nn.Module):
         z_offset, z_scale: height normalisation (m).
     """
 
-    def __init__(self, grid: BEVGrid | None = None, width: int = 64, layers: int = 2, z_offset: float = -1.0, z_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        grid: BEVGrid | None = None,
+        width: int = 64,
+        layers: int = 2,
+        z_offset: float = -1.0,
+        z_scale: float = 1.0,
+        subcell: bool = False,
+    ) -> None:
         super().__init__()
         if z_scale <= 0:
             raise DataError(f"encoder option z_scale must be > 0, got {z_scale}")
         self.grid = grid if grid is not None else BEVGrid()
         self.z_offset, self.z_scale = float(z_offset), float(z_scale)
-        self.mlp = VoxelMLP(NUM_NDT_INPUTS, width, layers)
+        self.subcell = bool(subcell)
+        self.mlp = VoxelMLP(NUM_NDT_INPUTS + 2 * self.subcell, width, layers)
         self.out_channels = width
 
     def forward(self, batch: Batch) -> Tensor:
         """``batch.voxel_features`` [V, 15], ``voxel_num_points`` [V], ``voxel_coords`` [V, 3] -> Tensor[V, width]."""
         x = ndt_inputs(batch.voxel_features, batch.voxel_num_points, batch.voxel_coords, self.grid, self.z_offset, self.z_scale)
+        if self.subcell:
+            x = torch.cat([x, subcell_inputs(batch.voxel_features, self.grid)], dim=1)
         return self.mlp(x)
+
+
+def subcell_inputs(features: Tensor, grid: BEVGrid) -> Tensor:
+    """The voxels' mean x, y relative to the centre of their output cell, over its side: Tensor[V, 2] in [-0.5, 0.5]."""
+    xy = features[:, 0:2].to(torch.float32)
+    ox, oy = grid.cell_index(xy, out=True)
+    nxo, nyo = grid.out_shape
+    cx, cy = grid.cell_center(ox.clamp(0, nxo - 1), oy.clamp(0, nyo - 1), out=True)
+    return torch.stack([xy[:, 0] - cx, xy[:, 1] - cy], dim=1) / grid.out_cell
 
 
 class NoEncoder(nn.Module):

@@ -4,3 +4,4 @@ _target_: ragno.models.encoders.NDTEncoder
 name: ndt
 width: ${net.width}
 layers: ${net.layers}
+subcell: false    # also the voxel mean's position inside its output cell (2 more inputs; models/encoders.py)

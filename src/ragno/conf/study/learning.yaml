@@ -21,24 +21,35 @@ arms:
     overrides: [model=3d_all, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
     data: [data=synthetic, data.frames=48, data.val_fraction=0.25, data.workers=1, data.sim.image_width=310,
            data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
-  # The other presets, one seed.
-  3d_few: {overrides: [model=3d_few], seeds: [0]}
-  cam_all: {overrides: [model=cam_all], seeds: [0]}
-  cam3d_all: {overrides: [model=cam3d_all], seeds: [0]}
-  pp_few: {overrides: [model=pp_few], seeds: [0]}
-  # Before: 3D_all with the paper's recipe (the state before this study); then one change at a time put back.
-  3d_all_paper: {overrides: [model=3d_all, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null, net.size=linear],
-                 seeds: [0]}
-  3d_all_crop: {overrides: [model=3d_all, label_crop=true], seeds: [0]}
-  3d_all_warmup30: {overrides: [model=3d_all, optim.pct_start=0.3], seeds: [0]}
-  3d_all_noclip: {overrides: [model=3d_all, trainer.gradient_clip_val=null], seeds: [0]}
-  3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
   # Is something wrong? Fit 20 training frames (no augmentation, 100 epochs), scored on those frames.
   overfit20:
     overrides: [model=3d_all, augment=none, trainer.max_epochs=100, trainer.check_val_every_n_epoch=25]
     data: [data=synthetic, data.frames=25, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
     eval_split: train
     seeds: [0]
+  # Before: 3D_all with the paper's recipe (the state before this study); then one change at a time put back.
+  3d_all_paper: {overrides: [model=3d_all, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null, net.size=linear],
+                 seeds: [0]}
+  # The (dx, dy) offsets are not learned (ragno diagnose): the voxel mean's place inside its output cell as 2 more inputs.
+  3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
+  # The other presets, one seed.
+  3d_few: {overrides: [model=3d_few], seeds: [0]}
+  cam_all: {overrides: [model=cam_all], seeds: [0]}
+  cam3d_all: {overrides: [model=cam3d_all], seeds: [0]}
+  pp_few: {overrides: [model=pp_few], seeds: [0]}
+  # Each change of scale=cpu taken back alone.
+  3d_all_crop: {overrides: [model=3d_all, label_crop=true], seeds: [0]}
+  3d_all_warmup30: {overrides: [model=3d_all, optim.pct_start=0.3], seeds: [0]}
+  3d_all_noclip: {overrides: [model=3d_all, trainer.gradient_clip_val=null], seeds: [0]}
+  3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
+  # More questions of the issue, one seed each (screens: a difference under ~2 x the seed std means nothing).
+  3d_all_lr1e-3: {overrides: [model=3d_all, optim.lr=1.0e-3], seeds: [0]}
+  3d_all_prior01: {overrides: [model=3d_all, net.prior=0.1], seeds: [0]}
+  3d_all_radius1: {overrides: [model=3d_all, targets.min_radius=1], seeds: [0]}
+  3d_all_width32: {overrides: [model=3d_all, net.width=32], seeds: [0]}
+  3d_all_pfn: {overrides: [model=3d_all, encoder=pfn, voxel.max_group=32], seeds: [0]}
+  3d_all_regmerge: {overrides: [model=3d_all, net.reg_merge=heatmap], seeds: [0]}
+  3d_all_12ep: {overrides: [model=3d_all, trainer.max_epochs=12], seeds: [0]}
 questions:
   targets:
     title: "The recipe against PointPillars (scale=cpu, 8 epochs)"
@@ -49,6 +60,9 @@ questions:
   recipe:
     title: "What changed: 3D_all with the paper's recipe, then each change of scale=cpu taken back alone"
     arms: [3d_all_paper, 3d_all, 3d_all_crop, 3d_all_warmup30, 3d_all_noclip, 3d_all_linear]
+  more:
+    title: "More of the issue's questions on 3D_all, one seed each (screens)"
+    arms: [3d_all, 3d_all_subcell, 3d_all_lr1e-3, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
