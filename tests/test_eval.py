@@ -100,8 +100,11 @@ def _direct_row(ckpt: Path, cfg, layers: int | None, trim: str) -> tuple[dict[st
     return dict(zip(r.classes, r.ap.tolist())), int(r.num_det.sum()), points
 
 
-def _same(a: float, b: float) -> bool:
-    return (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, abs=1e-9)
+def _same(a: float, b: float, abs: float = 1e-9) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, abs=abs)
+
+
+CSV_ABS = 5e-7  # eval.csv writes AP with 6 decimals
 
 
 @pytest.mark.slow
@@ -122,8 +125,8 @@ def test_eval_end_to_end_on_synthetic(tiny_synthetic_root: Path, tiny_checkpoint
     for r, t in zip(rows, table):
         assert int(t["layers"]) == r["layers"] and t["model"] == r["model"]
         for c in classes:
-            assert _same(float(t[c]), r["ap"][c])
-        assert _same(float(t["mAP"]), r["mAP"])
+            assert _same(float(t[c]), r["ap"][c], CSV_ABS)
+        assert _same(float(t["mAP"]), r["mAP"], CSV_ABS)
     fig = figure_data([SimpleNamespace(**r) for r in rows], classes)
     for r in rows:
         for c in classes:

@@ -57,7 +57,7 @@ def test_tiny_learning_study_end_to_end(tmp_path: Path) -> None:
     maps = [r["mAP"] for r in ev["rows"] if r["layers"] == 64]
     assert len(maps) == 2
     assert learning.fmt(base["layers"]["64"]["mAP"]) == learning.fmt(maps)
-    assert "| base | - | 2 |" in text
+    assert "| base | `model=3d_all` | 2 |" in text and "| log | `model=3d_all net.size=log` | 1 |" in text
     assert (out / "diagnose" / "base" / "diagnose.json").is_file() and "## Diagnoses" in text
     times = json.loads((out / "times.json").read_text())
     assert {"train/base/seed0", "train/base/seed1", "train/log/seed0", "eval/base", "eval/log", "diagnose/base"} <= set(times)

@@ -10,7 +10,8 @@ from ragno.bench.model import compare_overrides, run, run_from_config
 from ragno.build import build_network
 from ragno.cli import main
 
-SMALL = ["net.width=8", "scale=cpu", "bench.repeats=1", "bench.voxels=300", "bench.full=[64,96]", "bench.crop=[64,64]"]
+# Images of at least 128 px: scale=cpu halves them for the image branch, whose stride-32 stage needs > 1 cell in training.
+SMALL = ["net.width=8", "scale=cpu", "bench.repeats=1", "bench.voxels=300", "bench.full=[128,192]", "bench.crop=[128,128]"]
 
 
 def _compose(*overrides: str):

@@ -312,6 +312,8 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         if qn.get("text"):
             parts += [str(qn["text"]).strip(), ""]
         parts += question_table(qn["arms"], table, results, minutes, base) + [""]
+        if any(not results.get(a) for a in qn["arms"]):
+            parts += ["n = 0: not run yet (rerun the study to continue where it stopped).", ""]
     curves = _list(s.get("curves"))
     if curves and curves_figure(out, curves, table, report / "learning_curves.png") is not None:
         parts += ["## Validation mAP per epoch", "", "![validation mAP per epoch](learning_curves.png)", ""]

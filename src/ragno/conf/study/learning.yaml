@@ -10,6 +10,7 @@ data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64
 train: [scale=cpu]
 seeds: [0, 1, 2]
 eval_layers: [64, 8]
+only: []               # run just the steps of these arms (names or name prefixes); [] = every arm
 arms:
   # The recipe against PointPillars, three seeds each (the targets).
   3d_all: [model=3d_all]
@@ -21,17 +22,19 @@ arms:
     overrides: [model=3d_all, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
     data: [data=synthetic, data.frames=48, data.val_fraction=0.25, data.workers=1, data.sim.image_width=310,
            data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
+  # The paper's own peak lr (1e-3): the heads' gradients spike to 400-700 in the first 30 steps at 3e-3.
+  3d_all_lr1e-3: {overrides: [model=3d_all, optim.lr=1.0e-3], seeds: [0]}
   # Is something wrong? Fit 20 training frames (no augmentation, 100 epochs), scored on those frames.
   overfit20:
     overrides: [model=3d_all, augment=none, trainer.max_epochs=100, trainer.check_val_every_n_epoch=25]
     data: [data=synthetic, data.frames=25, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
     eval_split: train
     seeds: [0]
+  # The (dx, dy) offsets are not learned (ragno diagnose): the voxel mean's place inside its output cell as 2 more inputs.
+  3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
   # Before: 3D_all with the paper's recipe (the state before this study); then one change at a time put back.
   3d_all_paper: {overrides: [model=3d_all, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null, net.size=linear],
                  seeds: [0]}
-  # The (dx, dy) offsets are not learned (ragno diagnose): the voxel mean's place inside its output cell as 2 more inputs.
-  3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
   # The other presets, one seed.
   3d_few: {overrides: [model=3d_few], seeds: [0]}
   cam_all: {overrides: [model=cam_all], seeds: [0]}
@@ -43,7 +46,6 @@ arms:
   3d_all_noclip: {overrides: [model=3d_all, trainer.gradient_clip_val=null], seeds: [0]}
   3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
   # More questions of the issue, one seed each (screens: a difference under ~2 x the seed std means nothing).
-  3d_all_lr1e-3: {overrides: [model=3d_all, optim.lr=1.0e-3], seeds: [0]}
   3d_all_prior01: {overrides: [model=3d_all, net.prior=0.1], seeds: [0]}
   3d_all_radius1: {overrides: [model=3d_all, targets.min_radius=1], seeds: [0]}
   3d_all_width32: {overrides: [model=3d_all, net.width=32], seeds: [0]}
