@@ -103,8 +103,7 @@ def _sample_records(
         order = torch.arange(len(props))[None, :].expand(n, -1)
         big = len(props) + 1
         own_rank = torch.where(close & same, order, torch.full_like(order, big)).amin(dim=1)
-        dist = torch.where(same, pd.float(), torch.full_like(pd, 10**6).float()).amin(dim=1)
-        dist = torch.where(dist < 10**6, dist, torch.full_like(dist, float("inf")))
+        dist = torch.where(same, pd.float(), torch.full_like(pd, float("inf"), dtype=torch.float32)).amin(dim=1)
         any_rank = torch.where(close, order, torch.full_like(order, big)).amin(dim=1)
         wrong = (any_rank < big) & (any_rank < own_rank)
         ious = bev_iou(gt_regions(boxes.select(keep)), props.bev_boxes)  # [N, P]
@@ -155,12 +154,12 @@ def object_records(
     iou: float = 0.5,
 ) -> list[ObjectRecord]:
     """Records of every class object of ``batch`` (on the CPU) for a heatmap network ``model``
-    (``RAGNORPN``: ``pyramid``, ``cls_head``, ``reg_head``); ``props`` its decoded proposals."""
+    (``RAGNORPN``: ``pyramid``, ``heads``, ``cls_head``); ``props`` its decoded proposals."""
     with torch.no_grad():
         pyramid = model.pyramid(batch)
         cls_scales = torch.stack(model.cls_head.scales(pyramid))  # [S, B, C, H, W]
         heatmap = model.cls_head.merge.fn(cls_scales)
-        regression = model(batch).regression
+        regression = model.heads(pyramid).regression
         shares = merge_shares(cls_scales, getattr(model.cls_head.merge, "name", ""))
     boxes = batch.to("cpu").boxes
     out: list[ObjectRecord] = []

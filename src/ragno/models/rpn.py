@@ -178,7 +178,10 @@ class RAGNORPN(nn.Module):
 
     def forward(self, batch: Batch) -> RPNOutput:
         """Raw predictions for ``batch``: heatmap logits Tensor[B, C, NXo, NYo], regression Tensor[B, 3, NXo, NYo]."""
-        pyramid = self.pyramid(batch)
+        return self.heads(self.pyramid(batch))
+
+    def heads(self, pyramid: list[Tensor]) -> RPNOutput:
+        """Both heads on a BEV pyramid (``pyramid``): heatmap logits and (dx, dy, s), merged per ``reg_merge``."""
         if self.reg_merge == "same":
             return RPNOutput(heatmap=self.cls_head(pyramid), regression=self.reg_head(pyramid))
         cls = torch.stack(self.cls_head.scales(pyramid))  # [S, B, C, H, W]

@@ -139,7 +139,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise DataError(f"ckpt={cfg.ckpt}: ragno diagnose takes one checkpoint, found {len(paths)}")
     model = load_model(paths[0], device)
     net = model.module.model
-    if not all(hasattr(net, a) for a in ("pyramid", "cls_head", "reg_head")):
+    if not all(hasattr(net, a) for a in ("pyramid", "heads", "cls_head")):
         raise DataError(f"ckpt={paths[0]}: ragno diagnose reads heatmap networks (R-AGNO-RPN); {model.name} has none")
     classes = tuple(cfg.data.classes)
     if tuple(model.classes) != classes:
