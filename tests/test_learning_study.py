@@ -35,6 +35,15 @@ def test_plan_expands_arms_into_seeds(tmp_path: Path) -> None:
         learning.plan(bad)
 
 
+def test_only_selects_arms_seeds_and_prefixes() -> None:
+    """study.only: an arm's name picks its steps and no arm that merely starts with it."""
+    assert learning.selected("3d_all/seed1", "3d_all") and learning.selected("3d_all", "3d_all")
+    assert not learning.selected("3d_all_legacy/seed0", "3d_all") and not learning.selected("3d_all_legacy", "3d_all")
+    assert learning.selected("3d_all/seed0", "3d_all/seed0") and not learning.selected("3d_all/seed1", "3d_all/seed0")
+    assert not learning.selected("3d_all", "3d_all/seed0")  # one training, not the arm's evaluation
+    assert learning.selected("3d_all_legacy_lr1e-3/seed0", "3d_all_legacy*") and not learning.selected("3d_all/seed0", "3d_all_legacy*")
+
+
 def test_mean_std_and_format() -> None:
     m, s, n = learning.mean_std([0.2, 0.4, None, float("nan")])
     assert n == 2 and m == pytest.approx(0.3) and s == pytest.approx(0.1414213, abs=1e-6)

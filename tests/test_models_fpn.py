@@ -89,3 +89,27 @@ def test_head_prior_bias_and_wrong_scale_count() -> None:
     assert all(b[2].weight.std() < 0.05 for b in head.branches)
     with pytest.raises(ValueError, match="expects 3 maps"):
         head([torch.rand(1, 8, 2, 2)])
+
+
+@pytest.mark.parametrize("width", [16, 64])
+def test_top_down_outputs_keep_the_scale_of_the_stages(width: int) -> None:
+    """The top-down 1x1 convolutions have no normalisation after them: at initialisation each output
+    must keep the scale of its inputs (the stages' BatchNorm-ReLU maps, RMS ~1). The legacy init
+    (Kaiming fan out, ReLU gain) multiplied the variance by ~6 per level: out4 started at RMS ~12,
+    its heads' inputs and gradients with it, and the offsets (dx, dy) were never learned."""
+    torch.manual_seed(0)
+    x = torch.randn(2, width, 128, 128)
+    core = FPNCore(width, width).train()
+    with torch.no_grad():
+        stages = core.stages(x)
+        outs = core(x)
+    rms_in = max(float(s.pow(2).mean().sqrt()) for s in stages)
+    for name, out in zip(("out16", "out8", "out4"), outs):
+        rms = float(out.pow(2).mean().sqrt())
+        assert rms < 2.0 * rms_in, f"{name}: RMS {rms:.2f} against the stages' {rms_in:.2f}"
+    core.init_laterals("legacy")
+    with torch.no_grad():
+        legacy = core(x)
+    assert float(legacy[2].pow(2).mean().sqrt()) > 4.0 * rms_in  # the defect the test guards against
+    with pytest.raises(ValueError, match="scheme"):
+        core.init_laterals("xavier")

@@ -60,3 +60,19 @@ def test_regression_head_log_size_code() -> None:
     torch.testing.assert_close(b[:, 2], a[:, 2].exp())
     with pytest.raises(DataError, match="net.size"):
         RegressionHead((64, 32, 16), size="sqrt")
+
+
+@pytest.mark.parametrize("size", ["linear", "log"])
+def test_regression_starts_at_zero_offset_and_the_initial_side(size: str) -> None:
+    """On a pyramid of RMS 3 (the legacy one started at ~12), the merged regression starts near (0, 0, init_side) at every
+    cell: a regression head with PyTorch's default weights started s between 0 and ~90 m on the
+    legacy pyramid, the regression loss at ~4 and its gradients at ~30."""
+    torch.manual_seed(0)
+    head = RegressionHead((64, 32, 16), hidden=16, merge="softmax", size=size, init_side=2.0)
+    pyramid = [3 * torch.randn(2, 64, 4, 4), 3 * torch.randn(2, 32, 8, 8), 3 * torch.randn(2, 16, 16, 16)]
+    out = head(pyramid)
+    assert out[:, :2].abs().max() < 0.125  # a quarter of a 0.5 m output cell
+    assert (out[:, 2] - 2.0).abs().max() < 0.5
+    head.init_output(legacy=True)
+    legacy = head(pyramid)
+    assert legacy[:, :2].abs().max() > 1.0  # the defect: offsets of metres before any training

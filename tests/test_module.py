@@ -33,7 +33,9 @@ def test_module_overfits_a_few_samples():
     module.eval()
     with torch.no_grad():
         after = float(module.loss(module.model(batch), batch).total)
-    assert after < 0.7 * before, (before, after)  # 80 steps: 0.50-0.56 of the start seen
+    # In eval mode, i.e. with the running statistics: with the voxel BatchNorms' former momentum 0.01 they
+    # still lagged after 80 steps and the eval-mode loss stayed at 0.95 x the start (training mode: 0.004 x).
+    assert after < 0.1 * before, (before, after)  # 80 steps: 0.004 of the start seen
 
 
 def test_module_validation_logs_loss_and_uses_one_cycle():

@@ -101,7 +101,7 @@ def build_network(cfg: DictConfig) -> nn.Module:
     return RAGNORPN(
         backbone, encoder, fusion, merge=merge, width=int(cfg.net.width), num_classes=len(cfg.data.classes),
         size=str(cfg.net.get("size", "linear")), prior=float(cfg.net.get("prior", PRIOR)),
-        reg_merge=str(cfg.net.get("reg_merge", "same")),
+        reg_merge=str(cfg.net.get("reg_merge", "same")), init=str(cfg.net.get("init", "default")),
     )
 
 

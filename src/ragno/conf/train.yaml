@@ -24,6 +24,8 @@ net:
   layers: 2           # linear layers of the encoder and the fusion
   modality: image     # fusion=none: which modality reaches the BEV (image: Cam, lidar: 3D)
   prior: 0.01         # the classification head's starting score (RetinaNet's 0.01; CenterPoint's bias -2.19 is 0.1)
+  init: default       # default: variance-preserving FPN top-down convs, regression head starting at
+                      # (0, 0, 2 m) | legacy: ragno's init before the learning study (docs/results/learning.md)
   reg_merge: same     # the regression head's merge of its scales: same (its merge op, the paper) | heatmap | mean
   size: linear        # the regression head's side code: linear (s in m, the paper) | log (log s, CenterPoint's;
                       # the heatmap loss then compares log sides)

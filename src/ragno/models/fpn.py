@@ -17,7 +17,12 @@ Decisions:
 * The top-down 1x1 convolutions are linear (the paper names no activation after them).
 * A ReLU sits between the head's 3x3 and 1x1 convolutions: without it the two convolutions would be
   one linear 3x3 convolution (CenterNet's heads have the same ReLU).
-* Convolutions of the core use torchvision's ResNet initialisation (Kaiming normal, fan out).
+* Convolutions of the Base and the ResNet stages use torchvision's ResNet initialisation (Kaiming
+  normal, fan out): each is followed by a BatchNorm, so its scale does not matter.
+* The top-down 1x1 convolutions are variance-preserving (Kaiming normal, fan in, gain 1: torchvision's
+  FPN), as nothing normalises them. Kaiming fan-out with the ReLU gain (ragno before the learning study,
+  ``net.init=legacy``) multiplied the variance by 6 at each of the three (fan in 3x fan out):
+  out4 started at std ~12, its heads' inputs and gradients with it (docs/results/learning.md).
 """
 
 from __future__ import annotations
@@ -104,6 +109,22 @@ class FPNCore(nn.Module):
             elif isinstance(m, nn.BatchNorm2d):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
+        self.init_laterals("variance")
+
+    def laterals(self) -> tuple[nn.Conv2d, nn.Conv2d, nn.Conv2d]:
+        return self.lateral16, self.lateral8, self.lateral4
+
+    def init_laterals(self, scheme: str = "variance") -> None:
+        """(Re-)initialise the top-down 1x1 convolutions: "variance" (Kaiming fan in, gain 1: the
+        output keeps its input's scale) or "legacy" (Kaiming fan out, ReLU gain: x6 variance each)."""
+        for m in self.laterals():
+            if scheme == "variance":
+                nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="linear")
+            elif scheme == "legacy":
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            else:
+                raise ValueError(f"FPNCore.init_laterals: scheme must be 'variance' or 'legacy', got {scheme!r}")
+            nn.init.zeros_(m.bias)
 
     def stages(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Res1..Res4 of ``x`` (Tensor[B, c_in, H, W]): w, 2w, 4w, 8w channels at 1/4, 1/8, 1/16, 1/32."""

@@ -51,7 +51,13 @@ class RegressionHead(FPNHead):
     the proposal square. ``size="linear"`` (the paper): raw values, no activation. ``size="log"``:
     the third channel is log s, merged over scales like the others and then exponentiated, so that
     the output is still s in metres but its error is relative (a pedestrian's 1 m and a car's 4 m
-    are learned on one scale); its last convolution starts at bias log(``init_side``).
+    are learned on one scale).
+
+    Every scale's last convolution starts with weights N(0, 0.01) and bias (0, 0, ``init_side``)
+    (log(``init_side``) under ``size="log"``), so that the merged output starts near dx = dy = 0 and
+    s = ``init_side`` at every cell, whatever the scale of the pyramid (decision, as the
+    classification head's prior; ``init_output(legacy=True)``: PyTorch's default weights, which started
+    s anywhere from 0 to ~90 m on the legacy pyramid and the regression loss at ~4).
     """
 
     def __init__(
@@ -66,11 +72,25 @@ class RegressionHead(FPNHead):
         if size not in SIZE_CODES:
             raise DataError(f"net.size must be one of {', '.join(SIZE_CODES)}, got {size!r}")
         self.size = size
-        if size == "log":
-            if init_side <= 0:
-                raise DataError(f"net.init_side must be > 0 m, got {init_side}")
-            for branch in self.branches:
-                nn.init.constant_(branch[-1].bias[2], math.log(init_side))
+        if init_side <= 0:
+            raise DataError(f"net.init_side must be > 0 m, got {init_side}")
+        self.init_side = float(init_side)
+        self.init_output()
+
+    def init_output(self, legacy: bool = False) -> None:
+        """(Re-)initialise every scale's last convolution (class docstring); ``legacy``: PyTorch's
+        default weights and bias, with only the log code's side bias set (ragno before the learning study)."""
+        side = math.log(self.init_side) if self.size == "log" else self.init_side
+        for branch in self.branches:
+            last = branch[-1]
+            if legacy:
+                last.reset_parameters()
+                if self.size == "log":
+                    nn.init.constant_(last.bias[2], side)
+                continue
+            nn.init.normal_(last.weight, std=0.01)
+            with torch.no_grad():
+                last.bias.copy_(last.bias.new_tensor([0.0, 0.0, side]))
 
     def forward(self, pyramid: Sequence[Tensor]) -> Tensor:
         return self.finish(super().forward(pyramid))

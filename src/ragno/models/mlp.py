@@ -1,9 +1,21 @@
-"""Per-voxel linear layers: Linear -> BatchNorm1d -> ReLU, as in PointPillars' pillar feature net."""
+"""Per-voxel linear layers: Linear -> BatchNorm1d -> ReLU, as in PointPillars' pillar feature net.
+
+Decision: the BatchNorm's running statistics follow with momentum 0.1 (PyTorch's default, that of the
+FPN cores' BatchNorm2d), not PointPillars' 0.01. With 0.01 at the CPU scale's ~50 steps per epoch the
+running statistics were still 60 % their initial (0, 1) after the first epoch, so every evaluation
+in eval mode (validation, ``ragno eval`` of a short run) measured that lag: a network fitted to one
+batch to a loss of 0.03 in training mode scored 7.5 in eval mode after 80 steps (tests/test_module.py).
+Training itself uses batch statistics and is the same either way.
+"""
 
 from __future__ import annotations
 
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+
+#: Running-statistics momentum of the per-voxel BatchNorms (module docstring).
+VOXEL_BN_MOMENTUM = 0.1
 
 
 class VoxelBatchNorm(nn.BatchNorm1d):
@@ -37,7 +49,7 @@ class VoxelMLP(nn.Sequential):
         mods: list[nn.Module] = []
         c = in_channels
         for _ in range(layers):
-            mods += [nn.Linear(c, out_channels, bias=False), VoxelBatchNorm(out_channels, eps=1e-3, momentum=0.01), nn.ReLU(inplace=True)]
+            mods += [nn.Linear(c, out_channels, bias=False), VoxelBatchNorm(out_channels, eps=1e-3, momentum=VOXEL_BN_MOMENTUM), nn.ReLU(inplace=True)]
             c = out_channels
         super().__init__(*mods)
         self.in_channels = in_channels

@@ -33,6 +33,8 @@ from ragno.structures import Batch
 _ABSENT = (None, "none", "null")
 #: ``net.reg_merge`` choices (``RAGNORPN``).
 REG_MERGES = ("same", "heatmap", "mean")
+#: ``net.init`` choices (``RAGNORPN``).
+INITS = ("default", "legacy")
 _BOTH = ("concat", "late")
 
 
@@ -134,6 +136,9 @@ class RAGNORPN(nn.Module):
         num_classes: C, heatmap channels.
         size: how the regression head codes the side s ("linear": the paper; "log", ``heads.py``).
         prior: the classification head's starting score (``heads.PRIOR``).
+        init: "default" (the FPN cores' top-down convolutions variance-preserving, the regression head
+            starting at (0, 0, init_side): ``fpn.py``, ``heads.py``) or "legacy" (ragno's initialisation
+            before the learning study, for measuring it: ``net.init=legacy``).
         reg_merge: how the regression head merges its scales: "same" (its own merge op, as the
             classification head: the paper's FPN head), "heatmap" (weights = softmax over the scales of
             the classification head's per-scale logits, max over classes, without gradient: the regression of the
@@ -154,8 +159,11 @@ class RAGNORPN(nn.Module):
         size: str = "linear",
         prior: float = PRIOR,
         reg_merge: str = "same",
+        init: str = "default",
     ) -> None:
         super().__init__()
+        if init not in INITS:
+            raise DataError(f"net.init must be one of {', '.join(INITS)}, got {init!r}")
         if reg_merge not in REG_MERGES:
             raise DataError(f"net.reg_merge must be one of {', '.join(REG_MERGES)}, got {reg_merge!r}")
         self.reg_merge = reg_merge
@@ -175,6 +183,11 @@ class RAGNORPN(nn.Module):
         self.cls_head = ClassificationHead(fusion.out_channels, num_classes, hidden=width, merge=merge, prior=prior)
         self.reg_head = RegressionHead(fusion.out_channels, hidden=width, merge=merge, size=size)
         self.num_classes = num_classes
+        if init == "legacy":
+            for m in self.modules():
+                if isinstance(m, FPNCore):
+                    m.init_laterals("legacy")
+            self.reg_head.init_output(legacy=True)
 
     def forward(self, batch: Batch) -> RPNOutput:
         """Raw predictions for ``batch``: heatmap logits Tensor[B, C, NXo, NYo], regression Tensor[B, 3, NXo, NYo]."""

@@ -120,8 +120,17 @@ def plan(cfg: DictConfig) -> list[Step]:
     return steps
 
 
+def selected(step: str, pattern: str) -> bool:
+    """Whether ``study.only``'s ``pattern`` picks the step named ``step`` (``arm`` or ``arm/seed<k>``): the
+    arm's name (its trainings, evaluation and diagnosis), one training (``arm/seed0``), or, ending in
+    ``*``, every arm whose name starts with the rest (``3d_all_legacy*``)."""
+    if pattern.endswith("*"):
+        return step.startswith(pattern[:-1])
+    return step == pattern or step.split("/")[0] == pattern
+
+
 def run(cfg: DictConfig) -> Path:
-    """Runs what is not done yet (``study.only``: just the steps whose name starts with one of these),
+    """Runs what is not done yet (``study.only``: just the steps ``selected`` by one of these),
     then writes the report."""
     out = Path(str(cfg.out)).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -130,7 +139,7 @@ def run(cfg: DictConfig) -> Path:
     trained = {s.name.split("/")[0] for s in steps if s.kind == "train"}
 
     def skip(step: Step) -> str | None:
-        if only and not any(step.name.startswith(o) for o in only):
+        if only and not any(selected(step.name, o) for o in only):
             return "not in study.only"
         if step.kind != "train" and step.name in trained and any(
             not (s.out / "metrics.json").is_file() for s in steps if s.kind == "train" and s.name.split("/")[0] == step.name

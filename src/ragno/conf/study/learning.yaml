@@ -10,31 +10,42 @@ data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64
 train: [scale=cpu]
 seeds: [0, 1, 2]
 eval_layers: [64, 8]
-only: []               # run just the steps of these arms (names or name prefixes); [] = every arm
+only: []               # run just these arms (names; 3d_all/seed0: one training; 3d_all_legacy*: a prefix); [] = every arm
 arms:
-  # The recipe against PointPillars, three seeds each (the targets).
+  # The recipe against PointPillars, three seeds each (the targets), with the fixed initialisation
+  # (net.init=default: variance-preserving FPN top-down convolutions, regression head starting at (0, 0, 2 m)).
   3d_all: [model=3d_all]
-  pp_all: [model=pp_all]
+  pp_all: [model=pp_all]          # PointPillars' own network: net.init does not touch it
   cam_few: [model=cam_few]
   cam3d_few: [model=cam3d_few]
   # tests/test_learning.py's AP-floor run (48 small frames, 30 epochs, one thread), over seeds: the floor.
   floor_3d_all:
     overrides: [model=3d_all, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
-    data: [data=synthetic, data.frames=48, data.val_fraction=0.25, data.workers=1, data.sim.image_width=310,
-           data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
-  # The paper's own peak lr (1e-3): the heads' gradients spike to 400-700 in the first 30 steps at 3e-3.
-  3d_all_lr1e-3: {overrides: [model=3d_all, optim.lr=1.0e-3], seeds: [0]}
+    data: &floor_data [data=synthetic, data.frames=48, data.val_fraction=0.25, data.workers=1, data.sim.image_width=310,
+                       data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
+  # The same before the initialisation fix (net.init=legacy): the out4 pyramid started at RMS ~12 and s at up to ~90 m.
+  3d_all_legacy: [model=3d_all, net.init=legacy]
+  cam_few_legacy: [model=cam_few, net.init=legacy]
+  cam3d_few_legacy: [model=cam3d_few, net.init=legacy]
+  floor_3d_all_legacy:
+    overrides: [model=3d_all, net.init=legacy, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
+    data: *floor_data
+  # Screens on the legacy initialisation (one seed each).
+  # The paper's own peak lr (1e-3): the heads' gradients spiked to 400-700 in the first 30 steps at 3e-3.
+  3d_all_legacy_lr1e-3: {overrides: [model=3d_all, net.init=legacy, optim.lr=1.0e-3], seeds: [0]}
+  # The (dx, dy) offsets were not learned (ragno diagnose): the voxel mean's place inside its output cell as 2 more inputs.
+  3d_all_legacy_subcell: {overrides: [model=3d_all, net.init=legacy, encoder.subcell=true], seeds: [0]}
+  # CenterPoint's starting score 0.1 instead of 0.01.
+  3d_all_legacy_prior01: {overrides: [model=3d_all, net.init=legacy, net.prior=0.1], seeds: [0]}
   # Is something wrong? Fit 20 training frames (no augmentation, 100 epochs), scored on those frames.
   overfit20:
     overrides: [model=3d_all, augment=none, trainer.max_epochs=100, trainer.check_val_every_n_epoch=25]
     data: [data=synthetic, data.frames=25, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
     eval_split: train
     seeds: [0]
-  # The (dx, dy) offsets are not learned (ragno diagnose): the voxel mean's place inside its output cell as 2 more inputs.
-  3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
-  # Before: 3D_all with the paper's recipe (the state before this study); then one change at a time put back.
-  3d_all_paper: {overrides: [model=3d_all, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null, net.size=linear],
-                 seeds: [0]}
+  # Before: 3D_all with the paper's recipe (and the legacy init: the state before this study); then one change at a time put back.
+  3d_all_paper: {overrides: [model=3d_all, net.init=legacy, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null,
+                             net.size=linear], seeds: [0]}
   # The other presets, one seed.
   3d_few: {overrides: [model=3d_few], seeds: [0]}
   cam_all: {overrides: [model=cam_all], seeds: [0]}
@@ -46,6 +57,7 @@ arms:
   3d_all_noclip: {overrides: [model=3d_all, trainer.gradient_clip_val=null], seeds: [0]}
   3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
   # More questions of the issue, one seed each (screens: a difference under ~2 x the seed std means nothing).
+  3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
   3d_all_prior01: {overrides: [model=3d_all, net.prior=0.1], seeds: [0]}
   3d_all_radius1: {overrides: [model=3d_all, targets.min_radius=1], seeds: [0]}
   3d_all_width32: {overrides: [model=3d_all, net.width=32], seeds: [0]}
@@ -59,18 +71,24 @@ questions:
       The targets: 3D_all mAP >= PP_all's; Cam_few and Cam3D_few >= 0.9 x PP_all's; Pedestrian and Cyclist
       AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points.
     arms: [pp_all, 3d_all, cam_few, cam3d_few, pp_few, 3d_few, cam_all, cam3d_all]
+  init:
+    title: "The initialisation defect: the same presets with net.init=legacy (before the fix)"
+    arms: [3d_all_legacy, 3d_all, cam_few_legacy, cam_few, cam3d_few_legacy, cam3d_few, floor_3d_all_legacy, floor_3d_all]
+  legacy:
+    title: "Screens on the legacy initialisation (one seed each)"
+    arms: [3d_all_legacy, 3d_all_legacy_lr1e-3, 3d_all_legacy_subcell, 3d_all_legacy_prior01]
   recipe:
     title: "What changed: 3D_all with the paper's recipe, then each change of scale=cpu taken back alone"
     arms: [3d_all_paper, 3d_all, 3d_all_crop, 3d_all_warmup30, 3d_all_noclip, 3d_all_linear]
   more:
     title: "More of the issue's questions on 3D_all, one seed each (screens)"
-    arms: [3d_all, 3d_all_subcell, 3d_all_lr1e-3, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
+    arms: [3d_all, 3d_all_subcell, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
   floor:
     title: "The AP-floor test's training (tests/test_learning.py: 48 small frames, 30 epochs), over seeds"
     arms: [floor_3d_all]
-curves: [pp_all, 3d_all, cam_few, cam3d_few, 3d_all_paper]
-diagnose: [3d_all, 3d_all_paper]
+curves: [pp_all, 3d_all, cam_few, cam3d_few, 3d_all_legacy]
+diagnose: [3d_all, 3d_all_legacy]
 discussion: docs/results/learning_discussion.md
