@@ -27,6 +27,7 @@ from ragno.models.fpn import FPNCore
 from ragno.models.fusion import ConcatFusion, LateFusion, NoFusion
 from ragno.models.heads import PRIOR, ClassificationHead, RegressionHead
 from ragno.models.merge import MergeFn
+from ragno.models.mlp import VoxelBatchNorm
 from ragno.models.sampling import sample_image_features
 from ragno.structures import Batch
 
@@ -138,7 +139,8 @@ class RAGNORPN(nn.Module):
         prior: the classification head's starting score (``heads.PRIOR``).
         init: "default" (the FPN cores' top-down convolutions variance-preserving, the regression head
             starting at (0, 0, init_side): ``fpn.py``, ``heads.py``) or "legacy" (ragno's initialisation
-            before the learning study, for measuring it: ``net.init=legacy``).
+            before the learning study, for measuring it: ``net.init=legacy``; with the per-voxel
+            BatchNorms' former momentum 0.01, ``mlp.py``).
         reg_merge: how the regression head merges its scales: "same" (its own merge op, as the
             classification head: the paper's FPN head), "heatmap" (weights = softmax over the scales of
             the classification head's per-scale logits, max over classes, without gradient: the regression of the
@@ -187,6 +189,8 @@ class RAGNORPN(nn.Module):
             for m in self.modules():
                 if isinstance(m, FPNCore):
                     m.init_laterals("legacy")
+                elif isinstance(m, VoxelBatchNorm):
+                    m.momentum = 0.01
             self.reg_head.init_output(legacy=True)
 
     def forward(self, batch: Batch) -> RPNOutput:
