@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -11,6 +12,8 @@ import cv2
 import pytest
 
 from ragno.cli import main
+
+from conftest import tiny_data_overrides
 
 
 def ragno(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -81,3 +84,61 @@ def test_inspect_real_nuscenes(nuscenes_root, tmp_path):
     for row in rows:  # a camera sees only some of the 32 layers
         found = int(re.search(r" (\d+)/32 ", row).group(1))
         assert 10 <= found <= 32, row
+
+
+def _tiny_kitti_format(root: Path) -> tuple[list[str], Path]:
+    """The tiny synthetic dataset's overrides and its KITTI-format folder (generated on first use)."""
+    from hydra import compose, initialize_config_module
+
+    from ragno.data.build import build_reader
+
+    overrides = tiny_data_overrides(root)
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        cfg = compose("inspect", overrides=overrides)
+    return overrides, build_reader(cfg, "val").root
+
+
+def test_splits_by_imagesets_name_or_file_for_every_command(tiny_synthetic_root, tiny_checkpoint, tmp_path):
+    """split= takes a data.splits entry, any ImageSets name (trainval, the paper's lists) or a split file,
+    in every command that reads a split; a split that does not exist is a one-line error naming it."""
+    overrides, kitti = _tiny_kitti_format(tiny_synthetic_root)
+    val = _kitti_frames(kitti, "val")
+    (kitti / "ImageSets" / "firsttwo.txt").write_text("\n".join(val[:2]) + "\n")
+    listed = tmp_path / "lists" / "one.txt"
+    listed.parent.mkdir()
+    listed.write_text(val[0] + "\n")
+    for split, frames in (("firsttwo", 2), (str(listed), 1)):
+        r = ragno("data", "inspect", *overrides, f"split={split}", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        shown = re.findall(r"^│ (\d{6}) ", r.stdout, flags=re.M)
+        assert shown == val[:frames], r.stdout
+        ev = ragno("eval", f"ckpt={tiny_checkpoint}", *overrides, f"split={split}", "eval.layers=[64]",
+                   f"hydra.run.dir={tmp_path / ('eval_' + Path(split).stem)}", cwd=tmp_path)
+        assert ev.returncode == 0, ev.stderr
+        report = json.loads((tmp_path / f"eval_{Path(split).stem}" / "eval.json").read_text())
+        assert report["rows"][0]["frames"] == frames
+        pr = ragno("predict", f"ckpt={tiny_checkpoint}", *overrides, f"split={split}",
+                   f"hydra.run.dir={tmp_path / ('pred_' + Path(split).stem)}", cwd=tmp_path)
+        assert pr.returncode == 0, pr.stderr
+        labels = sorted(p.stem for p in (tmp_path / f"pred_{Path(split).stem}" / "predictions" / Path(split).stem).glob("*.txt"))
+        assert labels == sorted(val[:frames])
+    for command in (["data", "inspect"], ["eval", f"ckpt={tiny_checkpoint}"], ["predict", f"ckpt={tiny_checkpoint}"],
+                    ["diagnose", f"ckpt={tiny_checkpoint}"]):
+        r = ragno(*command, *overrides, "split=nosuchsplit", f"hydra.run.dir={tmp_path / 'bad'}", cwd=tmp_path)
+        assert r.returncode == 2, (command, r.stderr)
+        assert "nosuchsplit" in r.stderr and "Traceback" not in r.stderr, (command, r.stderr)
+
+
+def test_a_split_a_dataset_cannot_have_names_its_entries():
+    from hydra import compose, initialize_config_module
+
+    from ragno.data.build import split_value
+    from ragno.data.errors import DataError
+
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        kitti = compose("inspect", overrides=["data=kitti", "data.root=/nowhere"])
+        nus = compose("inspect", overrides=["data=nuscenes", "data.root=/nowhere"])
+    assert split_value(kitti, "train") == "train" and split_value(kitti, "trainval") == "trainval"
+    assert split_value(kitti, "/lists/3741.txt") == "/lists/3741.txt"
+    with pytest.raises(DataError, match=r"split=trainval: data=nuscenes has no such split \(data.splits: train, val, test"):
+        split_value(nus, "trainval")

@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 ckpt: ???            # a checkpoint file, or a run directory (its checkpoints/last.ckpt)
-split: train         # the data.splits entry (train: the frames the network was fitted to)
+split: train         # a data.splits entry (train: the frames the network was fitted to), or any ImageSets name / split file (KITTI format)
 frames: null         # the first N frames of the split; null = all
 top_k: null          # proposals per frame; null = the checkpoint's
 near: 1              # output cells (Chebyshev) within which a peak or proposal counts as the object's

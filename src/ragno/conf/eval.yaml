@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 ckpt: ???            # a checkpoint, a run or sweep directory, or a list [a,b,...]
-split: val           # the data.splits entry to evaluate (train | val | test)
+split: val           # a data.splits entry (train | val | test); KITTI-format data: any ImageSets name (trainval) or a split file
 seed: 0
 eval:
   layers: auto       # test layer counts: a list, an int, null (unaltered clouds), or auto = 64, 48, 32, 24, 16, 8

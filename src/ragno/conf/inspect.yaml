@@ -7,7 +7,7 @@ defaults:
   - override hydra/help: ragno
   - _self_
 
-split: train        # train | val | test (the data.splits entry)
+split: train        # a data.splits entry (train | val | test); KITTI-format data: any ImageSets name (trainval) or a split file
 index: null         # a frame index, a list of indices, or null for every frame of the split
 layers: null        # keep this many evenly spaced laser layers (as eval.layers does), null = all
 out: null           # folder for one PNG per frame (image with main points by layer + BEV with boxes)

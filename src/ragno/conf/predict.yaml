@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 ckpt: ???            # a checkpoint file, or a run directory (its checkpoints/last.ckpt)
-split: val           # the data.splits entry to predict (train | val | test)
+split: val           # a data.splits entry (train | val | test); KITTI-format data: any ImageSets name (trainval) or a split file
 layers: null         # keep this many laser layers at test time; null = the unaltered clouds
 test_trim: layers    # layers: N evenly spaced layers | uniform: the same share of points | none
                      # (not `trim`: that is the training trim's config group)

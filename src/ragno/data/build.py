@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 from typing import Any
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from ragno.data.datamodule import RagnoDataModule
+from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
@@ -22,13 +24,41 @@ def grid_from_config(cfg: DictConfig) -> BEVGrid:
     return BEVGrid(tuple(v.x_range), tuple(v.y_range), float(v.cell), int(v.out_stride))
 
 
-def reader_factory(cfg: DictConfig, split: str):
-    """A zero-argument factory of the reader of ``split`` ("train", "val", "test"), or None."""
+def is_split_file(split: str) -> bool:
+    """Whether a ``split=`` value is a path to a split file (it holds "/" or ends in ".txt")."""
+    return "/" in split or split.endswith(".txt")
+
+
+def split_label(split: str) -> str:
+    """A ``split=`` value as a name for output folders and tables: a split file's stem, else the name."""
+    return Path(split).stem if is_split_file(split) else split
+
+
+def split_value(cfg: DictConfig, split: str) -> Any:
+    """What the reader gets for ``split``: its ``data.splits`` entry ("train", "val", "test"); for a
+    dataset whose reader reads ImageSets files (``data.any_split: true``: KITTI and the synthetic
+    KITTI-format data) any other ImageSets name ("trainval", the paper's lists) or split-file path as is.
+
+    Raises:
+        DataError: a split the dataset cannot have, naming its entries.
+    """
     data = cfg.data
-    if split not in data.splits:
-        raise ValueError(f"data.splits has no '{split}' entry (has: {list(data.splits)})")
-    reader = instantiate(data.reader)
-    return functools.partial(reader, **{data.split_arg: data.splits[split]})
+    split = str(split)
+    if split in data.splits:
+        return data.splits[split]
+    if bool(data.get("any_split", False)):
+        return split
+    raise DataError(
+        f"split={split}: data={data.get('name', '?')} has no such split (data.splits: {', '.join(map(str, data.splits))}; "
+        "add one with data.splits.NAME=...)"
+    )
+
+
+def reader_factory(cfg: DictConfig, split: str):
+    """A zero-argument factory of the reader of ``split`` (``split_value``)."""
+    value = split_value(cfg, split)
+    reader = instantiate(cfg.data.reader)
+    return functools.partial(reader, **{cfg.data.split_arg: value})
 
 
 def build_reader(cfg: DictConfig, split: str) -> Reader:

@@ -25,7 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ragno.console import wide_console
-from ragno.data.build import build_reader, build_voxelizer, eval_stages
+from ragno.data.build import build_reader, build_voxelizer, eval_stages, split_label, split_value
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiObject
@@ -75,8 +75,7 @@ class PredictReport:
 
 def _check_options(cfg: DictConfig) -> None:
     """The command's own options, checked before any heavy work (errors name the option)."""
-    if str(cfg.split) not in cfg.data.splits:
-        raise DataError(f"split={cfg.split}: data.splits of data={cfg.data.name} has no such entry (has: {', '.join(cfg.data.splits)})")
+    split_value(cfg, str(cfg.split))  # a data.splits entry, or any ImageSets name / split file where the reader takes one
     if str(cfg.test_trim) not in ("layers", "uniform", "none"):
         raise DataError(f"test_trim must be layers, uniform or none, got {cfg.test_trim!r}")
     layers = cfg.layers
@@ -192,7 +191,7 @@ def run(cfg: DictConfig) -> PredictReport:
     if len(dataset) == 0:
         raise DataError(f"split={cfg.split} of data={cfg.data.name} has no frames")
     data_classes = tuple(cfg.data.classes)
-    split = str(cfg.split)
+    split = split_label(str(cfg.split))
     report = PredictReport(
         out=out, labels=out / "predictions" / split, json=out / "predictions" / f"{split}.json",
         viz=out / "viz" if cfg.viz else None,

@@ -9,6 +9,7 @@ class_map: {Car: Car, Van: Car, Pedestrian: Pedestrian, Cyclist: Cyclist}   # ot
 layer_method: auto     # order of the points in the scan, elevation fallback when it is lost
 splits: {train: train, val: val, test: test}   # ImageSets file names (or paths)
 split_arg: split       # the reader argument that a split value goes to
+any_split: true        # split= may also be any other ImageSets name (trainval, ...) or a split file path
 reader:
   _target_: ragno.data.kitti.KittiReader
   _partial_: true

@@ -34,6 +34,7 @@ class_map: {Car: Car, Van: Car, Pedestrian: Pedestrian, Cyclist: Cyclist}   # ot
 layer_method: auto
 splits: {train: train, val: val, test: val}   # ImageSets of the generated dataset (no unlabelled test set)
 split_arg: split
+any_split: true       # split= may also be any other ImageSets name (trainval, ...) or a split file path
 reader:
   _target_: ragno.data.synthetic.cache.SyntheticKitti
   _partial_: true
