@@ -142,3 +142,19 @@ def test_a_split_a_dataset_cannot_have_names_its_entries():
     assert split_value(kitti, "/lists/3741.txt") == "/lists/3741.txt"
     with pytest.raises(DataError, match=r"split=trainval: data=nuscenes has no such split \(data.splits: train, val, test"):
         split_value(nus, "trainval")
+
+
+def test_every_command_reports_a_bad_override_in_one_line(capsys):
+    """An unknown key, a group choice that does not exist or a value that does not parse stops every
+    command with one `error:` line naming it (no Hydra report, no traceback)."""
+    from ragno.cli import COMMANDS
+
+    for cmd in COMMANDS:
+        for bad, named in (("nosuchkey=1", "nosuchkey"), ("top_k=[1,", "[1,")):
+            assert main([*cmd.words, bad]) == 2, (cmd.words, bad)
+            err = capsys.readouterr().err.strip()
+            assert err.startswith(f"error: ragno {' '.join(cmd.words)}: ") and named in err, (cmd.words, err)
+            assert "\n" not in err and "Traceback" not in err and "HYDRA_FULL_ERROR" not in err, (cmd.words, err)
+    assert main(["train", "model=nope"]) == 2
+    err = capsys.readouterr().err
+    assert "Could not find 'model/nope'" in err and "cam_few" in err and err.count("\n") == 1

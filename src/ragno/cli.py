@@ -10,11 +10,13 @@ Everything after the subcommand goes to Hydra unchanged (overrides, ``--help``, 
 from __future__ import annotations
 
 import importlib
+import re
 import sys
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-CONFIG_PATH = "pkg://ragno.conf"
+CONFIG_MODULE = "ragno.conf"
+CONFIG_PATH = f"pkg://{CONFIG_MODULE}"
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,36 @@ def missing_options(cfg, prefix: str = "") -> list[str]:
     return out
 
 
+def composition_error(e: Exception) -> str:
+    """Hydra's multi-line composition error as one line: its first line, then the choices it lists
+    (a config group's options) or its other lines."""
+    head, _, rest = str(e).partition("\n")
+    options = re.findall(r"^\t(\S+)$", rest.split("Config search path")[0], flags=re.M)
+    if options:
+        return f"{head.strip()} (available: {', '.join(options)})"
+    extra = [line.strip() for line in rest.splitlines() if line.strip() and not line.startswith("See https")]
+    return head.strip() + (f" ({'; '.join(extra)})" if extra else "")
+
+
+def check_overrides(config: str, args: Sequence[str]) -> str | None:
+    """Compose ``config`` with the command line's overrides once, before Hydra runs the command: a bad
+    override (an unknown key, a group choice that does not exist, a value that does not parse) is
+    returned as a one-line message instead of Hydra's multi-line report. Command lines with flags
+    (``-m`` sweeps, ``--cfg job``, ``--help``) are left to Hydra."""
+    if any(a.startswith("-") for a in args):
+        return None
+    from hydra import compose, initialize_config_module
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
+            compose(config, overrides=list(args), return_hydra_config=True)
+    except (HydraException, OmegaConfBaseException) as e:
+        return composition_error(e)
+    return None
+
+
 def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> int:
     """Run ``task(cfg)`` as a Hydra app with ``args`` as its command line."""
     import hydra
@@ -116,6 +148,10 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
             print(f"error: {e}", file=sys.stderr)
             status["rc"] = 2
 
+    problem = check_overrides(config, args)
+    if problem:
+        print(f"error: {prog}: {problem}", file=sys.stderr)
+        return 2
     saved = sys.argv
     sys.argv = [prog, *args]
     try:
