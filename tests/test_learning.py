@@ -72,11 +72,12 @@ def test_decoded_targets_give_ap_one_on_synthetic(tmp_path: Path, monkeypatch: p
 
 
 # R-AGNO-RPN (3D_all, the CPU scale's recipe) on 48 small synthetic frames (36 train, 12 val), 30 epochs
-# of 9 steps, one thread: about 4 minutes. Measured validation AP Car / mAP over seeds 0, 1, 2 (the
-# learning study's floor_3d_all arm, `ragno study study=learning`): 11.9 / 6.7 %, 10.1 / 7.2 %,
-# 28.4 / 13.1 %; the untrained network scores 0. The floor sits just under the weakest seed, so a
-# regression in learning fails here (the paper's recipe at this scale gave 13.4 / 5.3 % and 1.2 / 0.4 %).
-RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.08, 0.05
+# of 9 steps, one thread: about 5 minutes. Measured validation AP Car / mAP over seeds 0, 1, 2 (the
+# learning study's floor_3d_all arm, `ragno study study=learning`): 81.4 / 50.0 %, 79.3 / 46.0 %,
+# 80.0 / 44.0 %; the untrained network scores 0. The floor sits just under the weakest seed, so a
+# regression in learning fails here: the initialisation before the fix (net.init=legacy, arm
+# floor_3d_all_legacy) gave 16.8 ± 10.1 / 9.0 ± 3.6 %.
+RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.75, 0.40
 RAGNO_RUN = ["model=3d_all", "threads=1", "trainer.max_epochs=30", "trainer.check_val_every_n_epoch=30"]
 
 

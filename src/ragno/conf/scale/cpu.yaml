@@ -11,6 +11,8 @@
 #   norms reach ~90 and the validation loss spiked at the one-cycle peak without it);
 # - the side regressed as log s (net.size=log; one relative scale for 1 m pedestrians and 4 m cars).
 # PointPillars keeps its own CPU recipe (conf/arch/scale/pointpillars_cpu.yaml).
+# These were chosen on the legacy initialisation; the fix that study found (variance-preserving FPN top-down
+# convolutions, a regression head starting at (0, 0, 2 m): net.init, conf/train.yaml) is every scale's.
 label_crop: false
 voxel:
   cell: 0.125
