@@ -288,7 +288,8 @@ def test_bad_input_is_an_error_with_exit_code_2(tiny_synthetic_root: Path, tiny_
     assert _predict(tmp_path / "c", f"ckpt={tiny_checkpoint}", *data, "layers=65") == 2
     assert "error: layers=65 must be null or a number of layers in [1, 64]" in capsys.readouterr().err
     assert _predict(tmp_path / "d", f"ckpt={tiny_checkpoint}", *data, "split=nope") == 2
-    assert "error: split=nope" in capsys.readouterr().err
+    err = capsys.readouterr().err  # KITTI-format data takes any ImageSets name: a missing one is its file, named
+    assert "KITTI split file not found" in err and "split='nope'" in err and "nope.txt" in err
     assert _predict(tmp_path / "e", f"ckpt={tiny_checkpoint}", *data, "test_trim=bogus") == 2
     assert "error: test_trim must be layers, uniform or none, got 'bogus'" in capsys.readouterr().err
     assert not (tmp_path / "a" / "predictions").exists()
