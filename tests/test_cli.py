@@ -10,10 +10,9 @@ from pathlib import Path
 
 import cv2
 import pytest
+from conftest import tiny_data_overrides
 
 from ragno.cli import main
-
-from conftest import tiny_data_overrides
 
 
 def ragno(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:

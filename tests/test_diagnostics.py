@@ -114,7 +114,6 @@ def test_ragno_diagnose_end_to_end(tiny_synthetic_root, tmp_path) -> None:
 
     from ragno.cli import main
     from ragno.data.build import build_dataset
-    from ragno.data.grid import BEVGrid
     from ragno.inference import load_model
 
     tiny_checkpoint = train_tiny(tiny_synthetic_root, tmp_path / "run", "model=3d_all", "trainer.log_every_n_steps=1")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-
 #: Running-statistics momentum of the per-voxel BatchNorms (module docstring).
 VOXEL_BN_MOMENTUM = 0.1
 
@@ -49,7 +48,8 @@ class VoxelMLP(nn.Sequential):
         mods: list[nn.Module] = []
         c = in_channels
         for _ in range(layers):
-            mods += [nn.Linear(c, out_channels, bias=False), VoxelBatchNorm(out_channels, eps=1e-3, momentum=VOXEL_BN_MOMENTUM), nn.ReLU(inplace=True)]
+            bn = VoxelBatchNorm(out_channels, eps=1e-3, momentum=VOXEL_BN_MOMENTUM)
+            mods += [nn.Linear(c, out_channels, bias=False), bn, nn.ReLU(inplace=True)]
             c = out_channels
         super().__init__(*mods)
         self.in_channels = in_channels
