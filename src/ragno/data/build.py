@@ -13,6 +13,7 @@ from ragno.data.datamodule import RagnoDataModule
 from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
+from ragno.data.kitti import is_split_file
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
 from ragno.data.targets import TargetBuilder
 from ragno.data.voxelize import Voxelizer
@@ -22,11 +23,6 @@ def grid_from_config(cfg: DictConfig) -> BEVGrid:
     """The BEV grid of the ``voxel`` config node."""
     v = cfg.voxel
     return BEVGrid(tuple(v.x_range), tuple(v.y_range), float(v.cell), int(v.out_stride))
-
-
-def is_split_file(split: str) -> bool:
-    """Whether a ``split=`` value is a path to a split file (it holds "/" or ends in ".txt")."""
-    return "/" in split or split.endswith(".txt")
 
 
 def split_label(split: str) -> str:

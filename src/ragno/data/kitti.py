@@ -277,6 +277,11 @@ def objects_to_boxes(
     return boxes, dontcare
 
 
+def is_split_file(split: str) -> bool:
+    """Whether a split value is a path to a split file (it holds "/" or ends in ".txt"), not an ImageSets name."""
+    return "/" in split or split.endswith(".txt")
+
+
 def read_split(path: str | Path) -> list[str]:
     """Frame ids of an ImageSets file, one a line, empty lines ignored."""
     return [line.strip() for line in read_text(path, "split").splitlines() if line.strip()]
@@ -315,8 +320,7 @@ class KittiReader:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DataError(f"{self.root}: KITTI root folder not found")
-        is_path = "/" in split or split.endswith(".txt")
-        split_path = Path(split) if is_path else self.root / "ImageSets" / f"{split}.txt"
+        split_path = Path(split) if is_split_file(split) else self.root / "ImageSets" / f"{split}.txt"
         if not split_path.is_file():
             raise DataError(f"{split_path}: KITTI split file not found (data.splits / split={split!r})")
         if subset is None:
