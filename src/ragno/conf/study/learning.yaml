@@ -46,11 +46,11 @@ arms:
   # Before: 3D_all with the paper's recipe (and the legacy init: the state before this study); then one change at a time put back.
   3d_all_paper: {overrides: [model=3d_all, net.init=legacy, label_crop=true, optim.pct_start=0.3, trainer.gradient_clip_val=null,
                              net.size=linear], seeds: [0]}
-  # The other presets, one seed.
-  3d_few: {overrides: [model=3d_few], seeds: [0]}
-  cam_all: {overrides: [model=cam_all], seeds: [0]}
-  cam3d_all: {overrides: [model=cam3d_all], seeds: [0]}
-  pp_few: {overrides: [model=pp_few], seeds: [0]}
+  # The other presets (the Pedestrian / Cyclist targets hold for every preset).
+  3d_few: [model=3d_few]
+  cam_all: [model=cam_all]
+  cam3d_all: [model=cam3d_all]
+  pp_few: [model=pp_few]
   # Each change of scale=cpu taken back alone.
   3d_all_crop: {overrides: [model=3d_all, label_crop=true], seeds: [0]}
   3d_all_warmup30: {overrides: [model=3d_all, optim.pct_start=0.3], seeds: [0]}
@@ -64,6 +64,13 @@ arms:
   3d_all_pfn: {overrides: [model=3d_all, encoder=pfn, voxel.max_group=32], seeds: [0]}
   3d_all_regmerge: {overrides: [model=3d_all, net.reg_merge=heatmap], seeds: [0]}
   3d_all_12ep: {overrides: [model=3d_all, trainer.max_epochs=12], seeds: [0]}
+  # The optimiser on the fixed init: the paper's peak lr; Adam's L2 weight decay of PointPillars' recipe.
+  3d_all_lr1e-3: {overrides: [model=3d_all, optim.lr=1.0e-3], seeds: [0]}
+  3d_all_wd1e-4: {overrides: [model=3d_all, optim.weight_decay=1.0e-4], seeds: [0]}
+  # Data: a larger label crop (40 m instead of 32 m at 0.125 m cells); the crop's label chosen uniformly
+  # instead of ~ volume^-1 (the paper's class sampling: small objects are picked more often).
+  3d_all_crop320: {overrides: [model=3d_all, label_crop=true, augment.stages.0.width=320, augment.stages.0.height=320], seeds: [0]}
+  3d_all_crop_uniform: {overrides: [model=3d_all, label_crop=true, augment.stages.0.volume_power=0], seeds: [0]}
 questions:
   targets:
     title: "The recipe against PointPillars (scale=cpu, 8 epochs)"
@@ -83,6 +90,12 @@ questions:
   more:
     title: "More of the issue's questions on 3D_all, one seed each (screens)"
     arms: [3d_all, 3d_all_subcell, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
+  optimiser:
+    title: "The optimiser on the fixed initialisation (3D_all, one seed each: screens)"
+    arms: [3d_all, 3d_all_lr1e-3, 3d_all_warmup30, 3d_all_noclip, 3d_all_wd1e-4]
+  data:
+    title: "Data: whole frames against the paper's label crop, a larger crop, and the crop's class sampling (3D_all, one seed each)"
+    arms: [3d_all, 3d_all_crop, 3d_all_crop320, 3d_all_crop_uniform]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
