@@ -157,3 +157,47 @@ def test_every_command_reports_a_bad_override_in_one_line(capsys):
     assert main(["train", "model=nope"]) == 2
     err = capsys.readouterr().err
     assert "Could not find 'model/nope'" in err and "cam_few" in err and err.count("\n") == 1
+
+
+def _leaves(cfg, prefix: str = ""):
+    from omegaconf import DictConfig, OmegaConf
+
+    for key in cfg.keys():
+        if OmegaConf.is_interpolation(cfg, key) or OmegaConf.is_missing(cfg, key):
+            continue
+        value = cfg[key]
+        if isinstance(value, DictConfig):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def test_every_command_reports_a_value_of_the_wrong_type_in_one_line(capsys):
+    """A word for a number option (optim.lr=abc) or for a boolean one stops every command with one
+    `error:` line naming the option and its default, before anything runs."""
+    from hydra import compose, initialize_config_module
+
+    from ragno.cli import COMMANDS, NUMBER_OR_WORD
+
+    checked = 0
+    for cmd in COMMANDS:
+        with initialize_config_module("ragno.conf", version_base="1.3"):
+            cfg = compose(cmd.config)
+        leaves = [(k, v) for k, v in _leaves(cfg) if k not in NUMBER_OR_WORD]
+        number = next((k for k, v in leaves if isinstance(v, (int, float)) and not isinstance(v, bool)), None)
+        boolean = next((k for k, v in leaves if isinstance(v, bool)), None)
+        for key, word, kind in ((number, "abc", "takes a number"), (boolean, "maybe", "takes true or false")):
+            if key is None:
+                continue
+            assert main([*cmd.words, f"{key}={word}"]) == 2, (cmd.words, key)
+            err = capsys.readouterr().err.strip()
+            assert err.startswith(f"error: ragno {' '.join(cmd.words)}: {key}={word}: {key} {kind} (default "), err
+            assert "\n" not in err and "Traceback" not in err, err
+            checked += 1
+    assert checked >= len(COMMANDS)
+    # A Trainer argument Lightning does not have, or a value it refuses: one line too.
+    for bad, named in (("+trainer.foo=1", "trainer.foo: lightning.Trainer has no such argument"),
+                       ("trainer.precision=abc", "trainer.precision=abc: Precision 'abc' is invalid")):
+        assert main(["train", "data=synthetic", "data.frames=2", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: ") and named in err and "\n" not in err, err

@@ -13,7 +13,7 @@ import importlib
 import re
 import sys
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 CONFIG_MODULE = "ragno.conf"
 CONFIG_PATH = f"pkg://{CONFIG_MODULE}"
@@ -118,9 +118,40 @@ def check_overrides(config: str, args: Sequence[str]) -> str | None:
 
     try:
         with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
-            compose(config, overrides=list(args), return_hydra_config=True)
+            cfg = compose(config, overrides=list(args), return_hydra_config=True)
+            return wrong_types(cfg, args, lambda groups: compose(config, overrides=groups))
     except (HydraException, OmegaConfBaseException) as e:
         return composition_error(e)
+
+
+# Keys whose default is a number but that also take words (Lightning's devices="auto" or "0,1").
+NUMBER_OR_WORD = frozenset({"trainer.devices"})
+
+
+def wrong_types(cfg, args: Sequence[str], compose_groups: Callable[[list[str]], Any]) -> str | None:
+    """The first value override whose type the option cannot take, as a message, else None: a word
+    for an option whose default is a number (``optim.lr=abc``), or a non-boolean for a boolean one.
+    The defaults are those of the same group choices (``compose_groups(group_overrides)``)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    overrides = OverridesParser.create().parse_overrides(list(args))
+    groups = set(OmegaConf.to_container(cfg.hydra.runtime.choices).keys())
+    group_args = [o.input_line for o in overrides if o.key_or_group in groups]
+    checked = [o for o in overrides if o.key_or_group not in groups and not o.is_delete() and not o.key_or_group.startswith("hydra.")]
+    if not checked:
+        return None
+    base = compose_groups(group_args)
+    for o in checked:
+        key = o.key_or_group
+        default = OmegaConf.select(base, key, default=None, throw_on_missing=False)
+        value = OmegaConf.select(cfg, key, default=None, throw_on_missing=False)
+        if value is None or default is None or key in NUMBER_OR_WORD:
+            continue
+        if isinstance(default, bool) and not isinstance(value, bool):
+            return f"{o.input_line}: {key} takes true or false (default {str(default).lower()})"
+        if isinstance(default, (int, float)) and not isinstance(default, bool) and not isinstance(value, (int, float)):
+            return f"{o.input_line}: {key} takes a number (default {default})"
     return None
 
 
