@@ -113,3 +113,17 @@ def test_top_down_outputs_keep_the_scale_of_the_stages(width: int) -> None:
     assert float(legacy[2].pow(2).mean().sqrt()) > 4.0 * rms_in  # the defect the test guards against
     with pytest.raises(ValueError, match="scheme"):
         core.init_laterals("xavier")
+
+
+@pytest.mark.parametrize("base_stride", [4, 2, 1])
+def test_base_stride_sets_the_strides_of_every_map(base_stride: int) -> None:
+    core = FPNCore(8, width=8, base_stride=base_stride)
+    x = torch.randn(1, 8, 64, 64)
+    out16, out8, out4 = core(x)
+    s = base_stride  # out4 is at the Base's stride, each coarser map twice the one below
+    assert out4.shape[-2:] == (64 // s, 64 // s)
+    assert out8.shape[-2:] == (64 // (2 * s), 64 // (2 * s)) and out16.shape[-2:] == (64 // (4 * s), 64 // (4 * s))
+    pools = [m for m in core.base if isinstance(m, torch.nn.MaxPool2d)]
+    assert len(pools) == (1 if base_stride == 4 else 0)
+    with pytest.raises(ValueError, match="base_stride must be 1, 2 or 4"):
+        FPNCore(8, width=8, base_stride=3)

@@ -73,3 +73,16 @@ def test_grid_not_divisible_by_32() -> None:
     fus = NoFusion("lidar", 8, grid, width=8)
     coords = torch.tensor([[0, 0, 0], [0, 47, 47]])
     assert fus(None, torch.rand(2, 8), coords, 1)[-1].shape == (1, 8, 12, 12)
+
+
+def test_base_stride_2_on_a_grid_of_output_stride_2_and_the_mismatch_error() -> None:
+    grid = BEVGrid(x_range=(0.0, 16.0), y_range=(-8.0, 8.0), cell=0.25, out_stride=2)  # 64 x 64 cells
+    branch = BEVBranch(5, grid, width=8, base_stride=2)
+    coords = torch.tensor([[0, 3, 4], [0, 10, 60], [1, 63, 0]])
+    out16, out8, out4 = branch(torch.randn(3, 5), coords, 2)
+    assert out4.shape == (2, 8, *grid.out_shape)  # the finest map is the heads' output grid
+    with pytest.raises(DataError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
+        BEVBranch(5, grid, width=8)
+    with pytest.raises(DataError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
+        NoFusion("lidar", 5, grid, width=8)
+    assert ConcatFusion(3, 4, grid, width=8, base_stride=2).branch.core.base_stride == 2

@@ -101,7 +101,7 @@ def test_module_level_errors() -> None:
         RAGNORPN(ResNet18FPN(16), NDTEncoder(GRID, 16), ConcatFusion(16, 8, GRID, 16), width=16)
     with pytest.raises(DataError, match="lacks attribute 'uses_image'"):
         RAGNORPN(None, None, torch.nn.Identity())
-    with pytest.raises(DataError, match="out_stride must be 4"):
+    with pytest.raises(DataError, match="voxel.out_stride=2 must equal net.base_stride=4"):
         build_rpn(grid=BEVGrid(x_range=(0, 16), y_range=(-8, 8), cell=0.25, out_stride=2))
 
 

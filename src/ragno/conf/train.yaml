@@ -26,6 +26,9 @@ net:
   prior: 0.01         # the classification head's starting score (RetinaNet's 0.01; CenterPoint's bias -2.19 is 0.1)
   init: default       # default: variance-preserving FPN top-down convs, regression head starting at
                       # (0, 0, 2 m) | legacy: ragno's init before the learning study (docs/results/learning.md)
+  base_stride: 4      # the BEV FPN core's Base reduction: 4 (the paper: 7x7 stride-2 conv + max-pool) | 2 (no
+                      # max-pool) | 1 (conv at stride 1); voxel.out_stride must equal it (a measured option,
+                      # docs/results/learning.md: net.base_stride=2 voxel.out_stride=2 voxel.cell=0.25 at scale=cpu)
   reg_merge: same     # the regression head's merge of its scales: same (its merge op, the paper) | heatmap | mean
   size: linear        # the regression head's side code: linear (s in m, the paper) | log (log s, CenterPoint's;
                       # the heatmap loss then compares log sides)

@@ -81,18 +81,25 @@ class FPNCore(nn.Module):
     Args:
         c_in: input channels (3 for the image, the per-voxel feature width for the BEV grid).
         width: w, channels of Res1 (the paper: 64); Res2..Res4 have 2w, 4w, 8w.
+        base_stride: the Base's reduction: 4 (the paper: 7x7 stride-2 conv + 3x3 stride-2 max-pool),
+            2 (the 7x7 conv at stride 2, no max-pool) or 1 (the 7x7 conv at stride 1, no max-pool).
+            All maps are then at base_stride / 4 of the strides named here (out4 at base_stride).
 
     Attributes:
         out_channels: channels of (out16, out8, out4) = (4w, 2w, w).
     """
 
-    def __init__(self, c_in: int, width: int = 64) -> None:
+    def __init__(self, c_in: int, width: int = 64, base_stride: int = 4) -> None:
         super().__init__()
         if c_in < 1 or width < 1:
             raise ValueError(f"FPNCore needs c_in >= 1 and width >= 1, got {c_in}, {width}")
+        if base_stride not in (1, 2, 4):
+            raise ValueError(f"FPNCore base_stride must be 1, 2 or 4, got {base_stride}")
         w = width
-        self.c_in, self.width = c_in, w
-        self.base = nn.Sequential(nn.Conv2d(c_in, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        self.c_in, self.width, self.base_stride = c_in, w, base_stride
+        conv = nn.Conv2d(c_in, w, 7, 1 if base_stride == 1 else 2, 3, bias=False)
+        pool = [nn.MaxPool2d(3, 2, 1)] if base_stride == 4 else []
+        self.base = nn.Sequential(conv, nn.BatchNorm2d(w), nn.ReLU(inplace=True), *pool)
         self.res1 = _stage(w, w, 1)
         self.res2 = _stage(w, 2 * w, 2)
         self.res3 = _stage(2 * w, 4 * w, 2)

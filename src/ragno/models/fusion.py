@@ -36,14 +36,21 @@ class BEVBranch(nn.Module):
         grid: the BEV grid (NX x NY input cells).
         width: w, per-voxel features scattered and the BEV core's width.
         layers: linear layers before the scatter; 0 passes the input through (needs in_channels == width).
+        base_stride: the BEV core's Base reduction (``FPNCore``: 4, the paper's; 2 or 1 keep more of the
+            sparse grid); the finest map is then at base_stride input cells, which must be the grid's out_stride.
     """
 
-    def __init__(self, in_channels: int, grid: BEVGrid, width: int = 64, layers: int = 2) -> None:
+    def __init__(self, in_channels: int, grid: BEVGrid, width: int = 64, layers: int = 2, base_stride: int = 4) -> None:
         super().__init__()
         if layers == 0 and in_channels != width:
             raise DataError(f"fusion option layers=0 needs per-voxel features of width {width}, got {in_channels}")
+        if grid.out_stride != base_stride:
+            raise DataError(
+                f"voxel.out_stride={grid.out_stride} must equal net.base_stride={base_stride}: the BEV pyramid's finest map is "
+                "at the Base's stride (the paper: 4; the same output cells at base_stride 2: voxel.out_stride=2, voxel.cell x 2)"
+            )
         self.mlp: nn.Module = VoxelMLP(in_channels, width, layers) if layers > 0 else nn.Identity()
-        self.core = FPNCore(width, width)
+        self.core = FPNCore(width, width, base_stride)
         self.nx, self.ny = grid.nx, grid.ny
         self.out_channels = self.core.out_channels
 
@@ -74,18 +81,20 @@ class ConcatFusion(nn.Module):
         image_channels: per-voxel image features (the backbone's out_channels).
         lidar_channels: per-voxel LiDAR features (the encoder's out_channels).
         grid: the BEV grid; width: w; layers: linear layers after the concatenation.
+        base_stride: the BEV core's Base reduction (``BEVBranch``).
     """
 
     uses_image = True
     uses_lidar = True
 
     def __init__(
-        self, image_channels: int = 64, lidar_channels: int = 64, grid: BEVGrid | None = None, width: int = 64, layers: int = 2
+        self, image_channels: int = 64, lidar_channels: int = 64, grid: BEVGrid | None = None, width: int = 64, layers: int = 2,
+        base_stride: int = 4,
     ) -> None:
         super().__init__()
         _check_both("concat", image_channels, lidar_channels)
         self.image_channels, self.lidar_channels = image_channels, lidar_channels
-        self.branch = BEVBranch(image_channels + lidar_channels, grid or BEVGrid(), width, layers)
+        self.branch = BEVBranch(image_channels + lidar_channels, grid or BEVGrid(), width, layers, base_stride)
         self.out_channels = self.branch.out_channels
 
     def forward(self, image_features: Tensor | None, lidar_features: Tensor | None, coords: Tensor, batch_size: int) -> list[Tensor]:
@@ -101,6 +110,7 @@ class NoFusion(nn.Module):
         in_channels: per-voxel features of that modality; ``None`` takes ``image_channels`` or
             ``lidar_channels`` by modality (the constructor contract every fusion shares).
         grid: the BEV grid; width: w; layers: linear layers before the scatter (0: none).
+        base_stride: the BEV core's Base reduction (``BEVBranch``).
     """
 
     def __init__(
@@ -112,6 +122,7 @@ class NoFusion(nn.Module):
         layers: int = 2,
         image_channels: int = 64,
         lidar_channels: int = 64,
+        base_stride: int = 4,
     ) -> None:
         super().__init__()
         if modality not in ("image", "lidar"):
@@ -124,7 +135,7 @@ class NoFusion(nn.Module):
         self.uses_image, self.uses_lidar = modality == "image", modality == "lidar"
         self.image_channels = in_channels if self.uses_image else 0
         self.lidar_channels = in_channels if self.uses_lidar else 0
-        self.branch = BEVBranch(in_channels, grid or BEVGrid(), width, layers)
+        self.branch = BEVBranch(in_channels, grid or BEVGrid(), width, layers, base_stride)
         self.out_channels = self.branch.out_channels
 
     def forward(self, image_features: Tensor | None, lidar_features: Tensor | None, coords: Tensor, batch_size: int) -> list[Tensor]:
@@ -141,20 +152,22 @@ class LateFusion(nn.Module):
     Args:
         image_channels, lidar_channels: per-voxel widths of the two modalities.
         grid: the BEV grid; width: w; layers: linear layers of each branch.
+        base_stride: the BEV cores' Base reduction (``BEVBranch``).
     """
 
     uses_image = True
     uses_lidar = True
 
     def __init__(
-        self, image_channels: int = 64, lidar_channels: int = 64, grid: BEVGrid | None = None, width: int = 64, layers: int = 2
+        self, image_channels: int = 64, lidar_channels: int = 64, grid: BEVGrid | None = None, width: int = 64, layers: int = 2,
+        base_stride: int = 4,
     ) -> None:
         super().__init__()
         _check_both("late", image_channels, lidar_channels)
         grid = grid or BEVGrid()
         self.image_channels, self.lidar_channels = image_channels, lidar_channels
-        self.image_branch = BEVBranch(image_channels, grid, width, layers)
-        self.lidar_branch = BEVBranch(lidar_channels, grid, width, layers)
+        self.image_branch = BEVBranch(image_channels, grid, width, layers, base_stride)
+        self.lidar_branch = BEVBranch(lidar_channels, grid, width, layers, base_stride)
         self.out_channels = self.image_branch.out_channels
         self.merge = nn.ModuleList(nn.Conv2d(2 * c, c, 1) for c in self.out_channels)
 

@@ -252,6 +252,7 @@ def build_rpn(
     modality: str | None = None,
     layers: int = 2,
     weights: str | Path | None = None,
+    base_stride: int = 4,
 ) -> RAGNORPN:
     """The built-in components by name, wired with matching channels.
 
@@ -262,10 +263,9 @@ def build_rpn(
         modality: fusion=none's modality (default: the one present).
         layers: linear layers of the encoder and of the fusion.
         weights: ImageNet resnet18 state-dict file for the backbone (optional).
+        base_stride: the BEV core's Base reduction (4, the paper's; the grid's out_stride must equal it).
     """
     grid = grid or BEVGrid()
-    if grid.out_stride != 4:
-        raise DataError(f"grid out_stride must be 4 (the FPN's out4 map), got {grid.out_stride}")
     check_combination(backbone, encoder, fusion, modality)
     if not _absent(backbone) and backbone != "resnet18_fpn":
         raise DataError(f"backbone option must be 'resnet18_fpn' or 'none', got {backbone!r}")
@@ -279,11 +279,11 @@ def build_rpn(
     lid = None if _absent(encoder) else NDTEncoder(grid, width, layers)
     ci, cl = (img.out_channels if img else 0), (lid.out_channels if lid else 0)
     if fusion == "concat":
-        fus: nn.Module = ConcatFusion(ci, cl, grid, width, layers)
+        fus: nn.Module = ConcatFusion(ci, cl, grid, width, layers, base_stride)
     elif fusion == "late":
-        fus = LateFusion(ci, cl, grid, width, layers)
+        fus = LateFusion(ci, cl, grid, width, layers, base_stride)
     elif fusion == "none":
-        fus = NoFusion(modality, ci or cl, grid, width, layers)  # type: ignore[arg-type]
+        fus = NoFusion(modality, ci or cl, grid, width, layers, base_stride=base_stride)  # type: ignore[arg-type]
     else:
         raise DataError(f"fusion option must be 'concat', 'none' or 'late', got {fusion!r}")
     return RAGNORPN(img, lid, fus, merge, width, num_classes)

@@ -4,3 +4,4 @@ _target_: ragno.models.fusion.ConcatFusion
 name: concat
 width: ${net.width}
 layers: ${net.layers}
+base_stride: ${net.base_stride}

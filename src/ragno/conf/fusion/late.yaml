@@ -4,3 +4,4 @@ _target_: ragno.models.fusion.LateFusion
 name: late
 width: ${net.width}
 layers: ${net.layers}
+base_stride: ${net.base_stride}

@@ -4,3 +4,4 @@ name: none
 modality: ${net.modality}
 width: ${net.width}
 layers: ${net.layers}
+base_stride: ${net.base_stride}
