@@ -4,7 +4,8 @@ Resume: ``ckpt_path=PATH`` continues a run exactly (global step, optimiser, LR s
 ``ckpt_path=last hydra.run.dir=DIR`` continues the run in DIR from ``DIR/checkpoints/last.ckpt``
 (a fresh start when there is none yet, so the same command can be re-issued after a kill).
 ``checkpoint_every_n_steps=N`` also refreshes last.ckpt every N optimiser steps, so that a run
-killed mid-epoch loses at most N steps.
+killed mid-epoch loses at most N steps. The resumed run equals the uninterrupted one: the data
+module's checkpointed state says where in which epoch it stopped (``RagnoDataModule.state_dict``).
 
 DDP: ``trainer.strategy=ddp trainer.devices=N`` relaunches this command once per extra rank
 (Lightning's subprocess launcher); ``relaunchable_argv`` makes that command line a ``ragno train``
@@ -14,6 +15,7 @@ one again. A Hydra multirun with such a strategy is refused (``check_multirun_dd
 from __future__ import annotations
 
 import contextlib
+import inspect
 import json
 import math
 import sys
@@ -25,6 +27,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+from lightning.pytorch.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
@@ -175,7 +178,14 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
         callbacks.append(RichProgressBar())
     loggers = [CSVLogger(out, name="csv", version=""), TensorBoardLogger(out, name="tensorboard", version="")]
     kwargs = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items() if v is not None}
-    return L.Trainer(default_root_dir=str(out), callbacks=callbacks, logger=loggers, **kwargs)
+    unknown = sorted(set(kwargs) - set(inspect.signature(L.Trainer.__init__).parameters))
+    if unknown:
+        raise DataError(f"trainer.{unknown[0]}: lightning.Trainer has no such argument (trainer.* are Trainer arguments)")
+    try:
+        return L.Trainer(default_root_dir=str(out), callbacks=callbacks, logger=loggers, **kwargs)
+    except (ValueError, TypeError, ImportError, MisconfigurationException) as e:  # a value Lightning refuses
+        given = " ".join(f"trainer.{k}={v}" for k, v in kwargs.items() if k in str(e).lower())
+        raise DataError(f"trainer options{' ' + given if given else ''}: {str(e).splitlines()[0]}") from e
 
 
 def metrics_table(metrics: dict[str, float], classes: tuple[str, ...], title: str) -> Table:
@@ -203,11 +213,11 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     L.seed_everything(int(cfg.seed), workers=True)
     if _on_cpu(cfg):
         apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.data.loader.num_workers))
+    trainer = make_trainer(cfg, out, callbacks)  # first: a Trainer option Lightning refuses stops before any data is read
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
     if cfg.get("channels_last", False):
         module = module.to(memory_format=torch.channels_last)
-    trainer = make_trainer(cfg, out, callbacks)
     with relaunchable_argv():
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
