@@ -12,13 +12,17 @@ from ragno.data.build import grid_from_config
 def test_bench_model_reports_parameters_and_times():
     with initialize_config_module("ragno.conf", version_base="1.3"):
         cfg = compose("bench_model", overrides=["model=cam3d_few", "net.width=8", "voxel.cell=0.5", "bench.repeats=1",
-                                                "bench.voxels=500", "bench.full=[64,96]", "bench.crop=[64,64]"])
+                                                "bench.voxels=500", "bench.full=[64,96]", "bench.crop=[64,64]",
+                                                "bench.limit_matmul=64", "bench.limit_conv=[8,16,16]"])
     assert cfg.bench.threads == 1
     r = run(cfg)
     assert r["parameters"] == sum(p.numel() for p in build_network(cfg).parameters())
     assert set(r["parameters_by_part"]) >= {"backbone", "encoder", "fusion", "cls_head", "reg_head"}
     assert r["forward_crop_s"] > 0 and r["forward_backward_crop_s"] > 0 and r["full_frames_per_s"] > 0
     assert r["grid"] == [100, 100]
+    # FLOPs and the machine's limit on by default (tests/test_bench_flops.py checks them).
+    assert r["flops"]["forward_full"]["flops"] > 0 and r["limits"]["conv"]["flop_per_s"] > 0
+    assert r["components"]["total"]["flops"] == r["flops"]["forward_full"]["flops"]
 
 
 def test_bench_model_defaults_to_the_paper_scale():

@@ -8,13 +8,23 @@ as PointPillars' PFN, ``voxel.max_group``) up to ``max_group`` raw points inside
 (modules up to ``bench.layer_depth`` levels deep). ``compare=[cam_few, ...]`` also measures those
 presets with the same overrides and prints a table of full-frame inference times with their ratio
 to the first (``ragno bench model model=pp_all compare=[cam_few]``).
+
+``bench.flops=true`` (the default) adds, on the same samples the timing uses (``ragno.bench.flops``):
+the FLOPs of each pass (``FlopCounterMode``: matmuls and convolutions), the achieved FLOP/s (FLOPs
+over the measured median time) and its fraction of the machine's convolution limit, measured in the
+same process and setting (a square matmul and a 3x3 convolution, ``bench.limit_*``, best of
+``bench.limit_repeats``); with ``bench.components=true``, one full-frame forward split by component
+(the network's top-level children, and R-AGNO-RPN's BEV FPN cores as ``bev_core``): FLOPs, time
+(between global forward hooks at each change of component), FLOP/s and fraction of the limit, with
+the rest (code between components: PointPillars' scatter, ...) on its own row. ``bench.json=PATH``
+writes every figure to PATH.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import statistics
-import time
 from contextlib import nullcontext
 from typing import Any, Sequence
 
@@ -23,6 +33,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig
 from torch import Tensor, nn
 
+from ragno.bench.flops import component_rows, count_flops, gflops, measure_limits, percent, rate, run_times
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
@@ -80,17 +91,7 @@ def random_batch(
 
 def _time(fn, repeats: int, device: str) -> float:
     """Median seconds of ``fn()`` over ``repeats`` runs after one warm-up run."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        t = time.perf_counter()
-        fn()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return statistics.median(run_times(fn, repeats, device))
 
 
 def _shape(x: Any) -> str:
@@ -137,8 +138,27 @@ def layer_shapes(net: nn.Module, batch: Batch, depth: int = 3) -> list[dict[str,
     return sorted(rows, key=lambda r: order.get(r["name"], len(order)))
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Measure the network of ``cfg`` (see the module docstring)."""
+_LIMITS: dict[tuple, dict[str, Any]] = {}
+
+
+def limits_from_config(b: DictConfig, amp: Any = None) -> dict[str, Any]:
+    """The machine's FLOP/s limits (``flops.measure_limits``) with ``bench``'s sizes, device, precision and
+    memory format, at the current thread count: measured once per process and setting (the compared
+    presets, and repeated runs in one process, reuse them)."""
+    sizes = (int(b.get("limit_matmul", 2048)), tuple(int(v) for v in b.get("limit_conv", (128, 200, 200))),
+             int(b.get("limit_repeats", 5)))
+    key = (str(b.device), torch.get_num_threads(), str(b.precision), bool(b.channels_last), *sizes)
+    if key not in _LIMITS:
+        _LIMITS[key] = measure_limits(str(b.device), *sizes, amp, bool(b.channels_last))
+    return _LIMITS[key]
+
+
+def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Measure the network of ``cfg`` (see the module docstring).
+
+    ``limits``: the machine's FLOP/s limits measured before (``limits_from_config``; ``compare`` reuses
+    the first preset's); None measures them here when ``bench.flops`` is on.
+    """
     from ragno.build import build_network
 
     b = cfg.bench
@@ -173,6 +193,24 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     t_full = _time(lambda: forward(full), int(b.repeats), device)
     net.train()
     t_train = _time(train_step, int(b.repeats), device)
+    figures: dict[str, Any] = {}
+    if b.get("flops", True):
+        # Counted on the same samples and in the same modes as timed: eval for the forwards, train for the step.
+        f_train = count_flops(train_step)
+        net.eval()
+        f_crop, f_full = count_flops(lambda: forward(crop)), count_flops(lambda: forward(full))
+        if limits is None:
+            limits = limits_from_config(b, amp)
+        figures = {
+            "flops": {
+                "forward_crop": rate(f_crop, t_crop, limits),
+                "forward_backward_crop": rate(f_train, t_train, limits),
+                "forward_full": rate(f_full, t_full, limits),
+            },
+            "limits": limits,
+        }
+        if b.get("components", True):
+            figures["components"] = component_rows(net, lambda: forward(full), device, int(b.repeats), limits)
     return {
         "preset": str(cfg.preset),
         "parameters": int(sum(params.values())),
@@ -189,10 +227,65 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "forward_full_s": t_full,
         "full_frames_per_s": 1.0 / t_full,
         "layers": layers,
+        **figures,
     }
 
 
-def print_report(r: dict[str, Any]) -> None:
+def limits_table(limits: dict[str, Any], device: str, threads: int, precision: str) -> Any:
+    """A rich table of the machine's measured FLOP/s limits."""
+    from rich.table import Table
+
+    table = Table(title=f"Machine limits, measured here: {device}, {threads} thread(s), precision {precision}; "
+                        f"{limits['statistic']} of {limits['repeats']} run(s) after a warm-up (median beside it)")
+    for col in ("op", "shape", "GFLOP", "best (s)", "GFLOP/s (best)", "median (s)", "GFLOP/s (median)"):
+        table.add_column(col, justify="left" if col in ("op", "shape") else "right")
+    m, c = limits["matmul"], limits["conv"]
+    n = m["shape"][0]
+    _, ci, co, h, w = c["shape"]
+    dtype = "float32" if precision == "32" else f"{precision} autocast"
+    for op, shape, x in ((f"matmul ({dtype})", f"[{n}, {n}] @ [{n}, {n}]", m),
+                         (f"conv2d 3x3 ({dtype})", f"[1, {ci}, {h}, {w}] -> {co} channels", c)):
+        table.add_row(op, shape, gflops(x["flops"]), f"{x['best_s']:.4f}", f"{x['flop_per_s'] / 1e9:.2f}",
+                      f"{x['median_s']:.4f}", f"{x['median_flop_per_s'] / 1e9:.2f}")
+    return table
+
+
+def flops_table(r: dict[str, Any]) -> Any:
+    """A rich table of the FLOPs, time and achieved FLOP/s of each measured pass."""
+    from rich.table import Table
+
+    conv = r["limits"]["conv"]["flop_per_s"]
+    table = Table(title=f"{r['preset']}: FLOPs (FlopCounterMode: matmuls and convolutions) and achieved FLOP/s; "
+                        f"conv limit {conv / 1e9:.2f} GFLOP/s")
+    for col in ("pass", "GFLOP", "time (s)", "GFLOP/s", "of conv limit"):
+        table.add_column(col, justify="left" if col == "pass" else "right")
+    for key, label in (("forward_crop", "forward, crop"), ("forward_backward_crop", "forward + backward, crop"),
+                       ("forward_full", "forward, full frame")):
+        x = r["flops"][key]
+        table.add_row(label, gflops(x["flops"]), f"{x['seconds']:.3f}", f"{x['flop_per_s'] / 1e9:.2f}",
+                      percent(x["fraction_of_conv_limit"]))
+    return table
+
+
+def components_table(r: dict[str, Any]) -> Any:
+    """A rich table of one full-frame forward by component: FLOPs, time, FLOP/s and fraction of the conv limit."""
+    from rich.table import Table
+
+    c = r["components"]
+    table = Table(title=f"{r['preset']}: one full-frame forward by component (exclusive; time between forward hooks "
+                        f"at each change of component, {c['statistic']})")
+    for col in ("component", "type", "parameters", "GFLOP", "FLOP share", "time (s)", "time share", "GFLOP/s",
+                "of conv limit"):
+        table.add_column(col, justify="left" if col in ("component", "type") else "right")
+    for i, row in enumerate([*c["rows"], c["total"]]):
+        table.add_row(row["name"], row["type"], f"{row['parameters']:,}", gflops(row["flops"]), percent(row["flops_share"]),
+                      f"{row['seconds']:.4f}", percent(row["time_share"]), f"{row['flop_per_s'] / 1e9:.2f}",
+                      percent(row["fraction_of_conv_limit"]), end_section=i == len(c["rows"]) - 1)
+    return table
+
+
+def print_report(r: dict[str, Any], limits: bool = True) -> None:
+    """Print ``run``'s figures; ``limits``: with the table of the machine's limits (once per command)."""
     from rich.table import Table
 
     from ragno.console import wide_console
@@ -213,6 +306,12 @@ def print_report(r: dict[str, Any]) -> None:
     table.add_row(f"{r['forward_crop_s']:.3f}", f"{r['forward_backward_crop_s']:.3f}", f"{r['forward_full_s']:.3f}",
                   f"{r['full_frames_per_s']:.2f}")
     console.print(table)
+    if "flops" in r:
+        if limits:
+            console.print(limits_table(r["limits"], r["device"], r["threads"], r["precision"]))
+        console.print(flops_table(r))
+    if "components" in r:
+        console.print(components_table(r))
 
 
 def compare_overrides(overrides: Sequence[str], preset: str) -> list[str]:
@@ -244,6 +343,9 @@ def compare(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "cell": r["cell"],
             "forward_full_s": r["forward_full_s"],
             "ratio": r["forward_full_s"] / base,
+            **({"flops_forward_full": r["flops"]["forward_full"]["flops"],
+                "flop_per_s_full": r["flops"]["forward_full"]["flop_per_s"],
+                "fraction_of_conv_limit": r["flops"]["forward_full"]["fraction_of_conv_limit"]} if "flops" in r else {}),
         }
         for r in results
     ]
@@ -256,11 +358,18 @@ def print_comparison(rows: Sequence[dict[str, Any]], device: str, threads: int) 
 
     first = rows[0]["preset"]
     table = Table(title=f"Full-frame inference, {device}, {threads} thread(s): time and ratio to {first}")
-    for col in ("preset", "parameters", "grid (cell)", "forward, full frame (s)", f"time / {first}"):
+    flops = all("flops_forward_full" in r for r in rows)
+    cols = ["preset", "parameters", "grid (cell)", "forward, full frame (s)", f"time / {first}"]
+    if flops:
+        cols += ["GFLOP, full frame", "GFLOP/s", "of conv limit"]
+    for col in cols:
         table.add_column(col, justify="left" if col == "preset" else "right")
     for r in rows:
-        table.add_row(r["preset"], f"{r['parameters']:,}", f"{r['grid'][0]} x {r['grid'][1]} ({r['cell']:g} m)",
-                      f"{r['forward_full_s']:.3f}", f"{r['ratio']:.2f}")
+        cells = [r["preset"], f"{r['parameters']:,}", f"{r['grid'][0]} x {r['grid'][1]} ({r['cell']:g} m)",
+                 f"{r['forward_full_s']:.3f}", f"{r['ratio']:.2f}"]
+        if flops:
+            cells += [gflops(r["flops_forward_full"]), f"{r['flop_per_s_full'] / 1e9:.2f}", percent(r["fraction_of_conv_limit"])]
+        table.add_row(*cells)
     wide_console().print(table)
 
 
@@ -273,6 +382,7 @@ def run_from_config(cfg: DictConfig, overrides: Sequence[str] | None = None) -> 
     print_report(result)
     others = cfg.get("compare")
     if not others:
+        write_json(cfg, [result], None)
         return result
     if isinstance(others, str):
         others = [others]
@@ -284,10 +394,28 @@ def run_from_config(cfg: DictConfig, overrides: Sequence[str] | None = None) -> 
         overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
     results = [result]
     for preset in others:
-        other = run(compose_preset(overrides, str(preset)))
-        print_report(other)
+        other = run(compose_preset(overrides, str(preset)), limits=result.get("limits"))
+        print_report(other, limits=False)
         results.append(other)
     rows = compare(results)
     print_comparison(rows, result["device"], result["threads"])
     result["comparison"] = rows
+    write_json(cfg, results, rows)
     return result
+
+
+def write_json(cfg: DictConfig, results: Sequence[dict[str, Any]], comparison: Sequence[dict[str, Any]] | None) -> None:
+    """With ``bench.json=PATH``: every figure of the command (each preset's ``run``, the machine's limits,
+    the comparison) written atomically to PATH."""
+    path = cfg.bench.get("json")
+    if not path:
+        return
+    from ragno.data.io import write_text_atomic
+
+    doc = {
+        "limits": results[0].get("limits"),
+        "presets": [{k: v for k, v in r.items() if k not in ("limits", "comparison")} for r in results],
+        "comparison": list(comparison) if comparison is not None else None,
+    }
+    write_text_atomic(str(path), json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {path}")

@@ -2,7 +2,8 @@
 # time per sample at the paper's scale (crop 256 x 256 + grid 800 x 800; PointPillars: its 0.16 m
 # pillars) and full-frame inference (1242 x 375 image + the grid), on random voxels. Any train
 # override applies. compare=[cam_few]: the same for those presets, and a table of full-frame
-# times with their ratio (ragno bench model model=pp_all compare=[cam_few]).
+# times with their ratio (ragno bench model model=pp_all compare=[cam_few]). With bench.flops: FLOPs,
+# achieved FLOP/s against the machine's measured matmul / convolution limit, and a table by component.
 defaults:
   - train
   - _self_
@@ -20,6 +21,13 @@ bench:
   repeats: 3
   layers: true         # print each module's output shape and parameters (full-frame sample)
   layer_depth: 3       # modules up to this many levels deep
+  flops: true          # FLOPs of each pass (torch FlopCounterMode: matmuls + convolutions, forward and backward),
+                       # achieved FLOP/s, and the machine's limit measured in the same run (below); false: times only
+  limit_matmul: 2048   # the limit's matmul: [N, N] @ [N, N] float32 (under bench.precision's autocast)
+  limit_conv: [128, 200, 200]  # the limit's convolution: 3x3, C -> C, on a [1, C, H, W] map: [C, H, W]
+  limit_repeats: 5     # timed runs of each limit op after a warm-up; the limit is the best, the median is shown too
+  components: true     # with flops: one full-frame forward split by component (FLOPs, time, FLOP/s, fraction of the limit)
+  json: null           # PATH: write every figure (each preset, the limits, the comparison) to this JSON file
 compare: null          # other presets to time with the same overrides, e.g. [cam_few]
 
 hydra:
