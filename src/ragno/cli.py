@@ -52,6 +52,8 @@ COMMANDS: tuple[Command, ...] = (
             "parameters and time per sample of a preset (paper scale by default)"),
     Command(("bench", "synth"), "bench_synth", "ragno.bench.synth:run_from_config",
             "simulator speed: frames per second per core"),
+    Command(("bench", "pipeline"), "bench_pipeline", "ragno.bench.pipeline:run_from_config",
+            "training input pipeline: ms per sample by stage, samples/s per core, loader workers a trainer needs"),
 )
 
 
