@@ -50,17 +50,18 @@ class _RandomDrop:
         return sample.keep_points(keep, "test")
 
 
-def test_eval_randomness_is_fixed_per_index_and_train_randomness_varies():
+def test_eval_randomness_is_fixed_per_index_and_train_randomness_varies_by_epoch():
     ev = _dataset(FakeReader(2), stages=[_RandomDrop()])
     assert torch.equal(ev[1].sample.points, ev[1].sample.points)
     assert not torch.equal(ev[0].sample.points[:100], ev[1].sample.points[:100])
+    assert torch.equal(ev[(5, 1)].sample.points, ev[1].sample.points)  # evaluation ignores the epoch
     tr = _dataset(FakeReader(2), train=True, stages=[_RandomDrop()])
-    torch.manual_seed(0)
-    a = tr[1].sample.points
-    b = tr[1].sample.points
-    assert not torch.equal(a, b)
-    torch.manual_seed(0)
-    assert torch.equal(tr[1].sample.points, a)  # repeatable under a global seed
+    a = tr[(0, 1)].sample.points
+    torch.manual_seed(123)  # the global RNG plays no part
+    assert torch.equal(tr[(0, 1)].sample.points, a)
+    assert torch.equal(tr[1].sample.points, a)  # a plain index is epoch 0
+    assert not torch.equal(tr[(1, 1)].sample.points, a)  # another epoch, other draws
+    assert not torch.equal(tr[(0, 1)].sample.points, ev[1].sample.points)
 
 
 def test_collate_pads_images_concatenates_voxels_and_stacks_targets():

@@ -5,11 +5,12 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Sampler
 
 from ragno.data.collate import collate
 from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
+from ragno.data.sampler import EpochSampler
 from ragno.structures import Boxes, Sample, Targets, Voxels
 
 ReaderFactory = Callable[[], Reader]
@@ -20,6 +21,11 @@ class RagnoDataModule(L.LightningDataModule):
 
     Readers are given as factories (Hydra ``_partial_: true``) so that composing a config never
     touches the disk; they are built in ``setup``.
+
+    The training loader draws from an ``EpochSampler`` (an order fixed by (seed, epoch), one share
+    per DDP rank); ``state_dict`` (saved in every checkpoint by Lightning) holds the epoch and the
+    batches of it already trained, so a resumed run's loader starts at the next batch: the resumed
+    run sees the batches the uninterrupted one would (``ragno.data.sampler``).
 
     Args:
         train_reader, val_reader, test_reader: reader factories (any may be ``None``).
@@ -63,6 +69,7 @@ class RagnoDataModule(L.LightningDataModule):
         self.persistent_workers = persistent_workers and num_workers > 0
         self.seed = seed
         self.datasets: dict[str, PipelineDataset] = {}
+        self._resume: dict[str, int] | None = None  # {"epoch", "batches"} from a checkpoint
 
     def dataset(self, split: str) -> PipelineDataset:
         """The processed dataset of ``split`` ("train", "val" or "test"), built on first use."""
@@ -87,11 +94,12 @@ class RagnoDataModule(L.LightningDataModule):
             if self._factories.get(split) is not None:
                 self.dataset(split)
 
-    def _loader(self, split: str, batch_size: int, shuffle: bool) -> DataLoader:
+    def _loader(self, split: str, batch_size: int, shuffle: bool = False, sampler: Sampler | None = None) -> DataLoader:
         return DataLoader(
             self.dataset(split),
             batch_size=batch_size,
             shuffle=shuffle,
+            sampler=sampler,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             persistent_workers=self.persistent_workers,
@@ -100,7 +108,30 @@ class RagnoDataModule(L.LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader("train", self.batch_size, shuffle=True)
+        trainer = self.trainer
+        ranks, rank = (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
+        sampler = EpochSampler(self.dataset("train"), seed=self.seed, shuffle=True, num_replicas=ranks, rank=rank)
+        if self._resume is not None:
+            sampler.set_epoch(self._resume["epoch"])
+            sampler.skip_next(self._resume["batches"] * self.batch_size)
+            self._resume = None
+        return self._loader("train", self.batch_size, sampler=sampler)
+
+    def state_dict(self) -> dict[str, int]:
+        """Where training is: {"epoch", "batches"} (batches of that epoch already trained; an epoch
+        whose batches are all done counts as the next one at 0). Empty outside a fit."""
+        trainer = self.trainer
+        if trainer is None or not trainer.training:
+            return {}
+        epoch = trainer.current_epoch
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        if done >= trainer.num_training_batches:
+            epoch, done = epoch + 1, 0
+        return {"epoch": int(epoch), "batches": int(done)}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        """The position a checkpoint was saved at; the next ``train_dataloader`` starts there."""
+        self._resume = {"epoch": int(state["epoch"]), "batches": int(state["batches"])} if state else None
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", self.val_batch_size, shuffle=False)

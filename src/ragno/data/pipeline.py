@@ -3,17 +3,18 @@
 reader[i] -> stage_1 -> ... -> stage_n -> voxelize -> targets
 
 Each stage is a callable ``(Sample, torch.Generator) -> Sample``. The generator of a sample is
-seeded from (seed, index) for evaluation, so every model sees the same points; for training it
-also mixes in the DataLoader worker's seed (new each epoch), so augmentation varies by epoch while
-``seed_everything`` keeps whole runs repeatable.
+seeded from (seed, index) for evaluation, so every model sees the same points; for training from
+(seed, epoch, index): training loaders ask for ``dataset[(epoch, index)]`` (``ragno.data.sampler``),
+so augmentation varies by epoch, and a run is the same whatever the number of workers and when
+resumed from a checkpoint. A plain index on a training dataset is epoch 0.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Protocol, Sequence, Tuple, Union
 
 import torch
-from torch.utils.data import Dataset, get_worker_info
+from torch.utils.data import Dataset
 
 from ragno.structures import Boxes, ProcessedSample, Sample, Targets, Voxels
 
@@ -30,15 +31,26 @@ class Reader(Protocol):
     def __getitem__(self, index: int) -> Sample: ...
 
 
-def sample_generator(seed: int, index: int, train: bool) -> torch.Generator:
-    """The random generator for one sample (see module docstring)."""
+def sample_generator(seed: int, index: int, epoch: int | None = None) -> torch.Generator:
+    """The random generator of sample ``index``: from (seed, index) for evaluation (``epoch=None``),
+    from (seed, epoch, index) for training (see module docstring)."""
     g = torch.Generator()
-    base = seed
-    if train:
-        info = get_worker_info()
-        base = info.seed if info is not None else int(torch.randint(0, 2**62, (1,)).item())
-    g.manual_seed((base * 1_000_003 + index * 7919 + seed) % (2**63 - 1))
+    if epoch is None:
+        g.manual_seed((seed * 1_000_003 + index * 7919 + seed) % (2**63 - 1))
+    else:
+        g.manual_seed(((seed * 1_000_003 + epoch) * 1_000_000_007 + index * 7919 + 1) % (2**63 - 1))
     return g
+
+
+Key = Union[int, Tuple[int, int]]
+
+
+def split_key(key: Key, train: bool) -> tuple[int, int | None]:
+    """(index, epoch) of a dataset key: an index, or an (epoch, index) pair (training loaders)."""
+    if isinstance(key, tuple):
+        epoch, index = key
+        return int(index), (int(epoch) if train else None)
+    return int(key), (0 if train else None)
 
 
 class PipelineDataset(Dataset):
@@ -50,7 +62,7 @@ class PipelineDataset(Dataset):
         voxelize: ``Sample -> Voxels``.
         targets: ``Boxes -> Targets``; ``None`` or unlabelled samples give ``targets=None``.
         seed: base seed.
-        train: draw fresh randomness every epoch (see module docstring).
+        train: training randomness, new every epoch (see module docstring).
     """
 
     def __init__(
@@ -72,15 +84,16 @@ class PipelineDataset(Dataset):
     def __len__(self) -> int:
         return len(self.reader)
 
-    def sample(self, index: int) -> Sample:
-        """The sample after every stage, before voxelisation."""
-        g = sample_generator(self.seed, index, self.train)
+    def sample(self, key: Key) -> Sample:
+        """The sample ``key`` (an index, or (epoch, index)) after every stage, before voxelisation."""
+        index, epoch = split_key(key, self.train)
+        g = sample_generator(self.seed, index, epoch)
         s = self.reader[index]
         for stage in self.stages:
             s = stage(s, g)
         return s
 
-    def __getitem__(self, index: int) -> ProcessedSample:
-        s = self.sample(index)
+    def __getitem__(self, key: Key) -> ProcessedSample:
+        s = self.sample(key)
         t = self.targets(s.boxes) if (self.targets is not None and s.has_labels) else None
         return ProcessedSample(sample=s, voxels=self.voxelize(s), targets=t)

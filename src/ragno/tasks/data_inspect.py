@@ -67,7 +67,7 @@ def inspect_frames(cfg: DictConfig) -> list[FrameReport]:
     for i in track(indices, description="inspecting", disable=len(indices) < 4, transient=True):
         raw = reader[i]
         s = raw
-        g = sample_generator(int(cfg.seed), i, train=False)
+        g = sample_generator(int(cfg.seed), i)
         for stage in stages:
             s = stage(s, g)
         vox = voxelize(s)

@@ -19,6 +19,7 @@ import inspect
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -213,6 +214,9 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     L.seed_everything(int(cfg.seed), workers=True)
     if _on_cpu(cfg):
         apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.data.loader.num_workers))
+    # Lightning warns that a mid-epoch resume is not exact unless the DataLoader itself is stateful:
+    # here the data module holds the position and the loader starts at the next batch (exact).
+    warnings.filterwarnings("ignore", message="You're resuming from a checkpoint that ended before the epoch ended")
     trainer = make_trainer(cfg, out, callbacks)  # first: a Trainer option Lightning refuses stops before any data is read
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
