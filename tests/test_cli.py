@@ -52,24 +52,52 @@ def test_inspect_on_a_missing_folder_is_a_clear_error(tmp_path):
 
 
 def test_inspect_index_out_of_range_names_the_option(kitti_root, tmp_path):
-    r = ragno("data", "inspect", "data=kitti", f"data.root={kitti_root}", "index=99", cwd=tmp_path)
+    from factories import all_kitti_frames_split
+
+    split = all_kitti_frames_split(kitti_root, tmp_path)
+    n = len(Path(split).read_text().split())  # one past the last frame, whatever the folder holds
+    r = ragno("data", "inspect", "data=kitti", f"data.root={kitti_root}", f"split={split}", f"index={n}", cwd=tmp_path)
     assert r.returncode == 2
-    assert "index=99 is out of range" in r.stderr and "Traceback" not in r.stderr
+    assert f"index={n} is out of range" in r.stderr and "Traceback" not in r.stderr
 
 
 def _kitti_frames(root: Path, split: str) -> list[str]:
     return [l.strip() for l in (root / "ImageSets" / f"{split}.txt").read_text().splitlines() if l.strip()]
 
 
+@pytest.mark.parametrize("view", ["as found", "camera-view crops"])
 @pytest.mark.parametrize("split", ["train", "val"])
-def test_inspect_real_kitti_prints_every_frame_and_writes_pictures(kitti_root, tmp_path, split):
-    out = tmp_path / "pics"
-    r = ragno("data", "inspect", "data=kitti", f"data.root={kitti_root}", f"split={split}", f"out={out}", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+def test_inspect_real_kitti_prints_every_frame_and_writes_pictures(kitti_root, tmp_path, split, view):
+    """Each frame of the split with the layers it really holds out of the sensor's 64: as found (a
+    full scan 64, a camera-view crop the lasers its points lie on), or with its full scans cropped to
+    the camera's view in a KITTI folder of the test's own, where the count is that of the full scan's
+    scan-order rows among the kept points (46 on the sample frames)."""
+    from ragno.data.layers import layers_from_order
+
+    from factories import expected_layer_count, is_full_scan, load_scan, write_camera_view_kitti, write_split_file
+
+    if not (kitti_root / "ImageSets" / f"{split}.txt").is_file():
+        pytest.skip(f"no ImageSets/{split}.txt under {kitti_root}")
     frames = _kitti_frames(kitti_root, split)
+    scans = {f: load_scan(kitti_root / "training" / "velodyne" / f"{f}.bin") for f in frames}
+    root = kitti_root
+    if view == "as found":
+        expected = {f: expected_layer_count(p) for f, p in scans.items()}
+    else:
+        frames = [f for f in frames if is_full_scan(scans[f])]
+        if not frames:
+            pytest.skip(f"no full 360-degree scan in {kitti_root} split {split} to crop")
+        root = tmp_path / "crops"
+        kept = write_camera_view_kitti(kitti_root, root, [("training", f) for f in frames])
+        write_split_file(root / "ImageSets" / f"{split}.txt", frames)
+        expected = {f: int(layers_from_order(scans[f])[kept[("training", f)]].unique().numel()) for f in frames}
+        assert all(0 < n < 64 for n in expected.values()), expected  # a camera sees only some lasers
+    out = tmp_path / "pics"
+    r = ragno("data", "inspect", "data=kitti", f"data.root={root}", f"split={split}", f"out={out}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
     for f in frames:
         row = next(l for l in r.stdout.splitlines() if f in l)
-        assert " 64/64 " in row, row  # layers found on a full scan / the sensor's
+        assert f" {expected[f]}/64 " in row, (expected[f], row)  # layers found / the sensor's
         img = cv2.imread(str(out / f"{f}.png"))
         assert img is not None and img.shape[0] > 400 and img.shape[2] == 3
     assert not list(tmp_path.glob("*.log")) and not (tmp_path / "outputs").exists()

@@ -26,6 +26,8 @@ from ragno.data.kitti import (
 from ragno.geometry import box_corners, points_in_boxes, project
 from ragno.structures import IGNORE
 
+from factories import is_full_scan, laser_rows_error, load_scan, write_camera_view_kitti, write_split_file
+
 # A hand-made calibration: R0_rect = I, Tr_velo_to_cam = the axis permutation (cam x = -lidar y,
 # cam y = -lidar z, cam z = lidar x) plus a translation t, simple pinhole P2 / P3.
 T = (0.0, -0.08, -0.27)
@@ -404,18 +406,24 @@ def _iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def test_every_real_frame_loads(kitti_root, tmp_path):
-    """64 layers; each label's projected 3D box matches its 2D box (measured IoU >= 0.80 on the six
-    sample frames: 0.98-0.995 for vehicles and Misc, 0.80-0.88 for the two pedestrians, whose tight
-    2D boxes are smaller than their cuboid's outline); unoccluded cars within 40 m hold LiDAR
-    points (measured 67-674)."""
+    """Plausible laser rows: a full scan (``factories.is_full_scan``) more than 50,000 points (an
+    HDL-64E sweep is 64 lasers x ~2,000 azimuth steps, ~130,000 returns less the sky) in exactly
+    64 rows; a camera-view crop, the rows of the lasers the camera sees (``laser_rows_error``).
+    Each label's projected 3D box matches its 2D box (measured IoU >= 0.80 on the six sample frames:
+    0.98-0.995 for vehicles and Misc, 0.80-0.88 for the two pedestrians, whose tight 2D boxes are
+    smaller than their cuboid's outline); unoccluded cars within 40 m hold LiDAR points (measured
+    67-674); on a crop only those at least half inside the image (truncation < 0.5), as a crop keeps
+    only the points that project into the image."""
     n_frames = n_boxes = n_cars = 0
     for reader in real_readers(kitti_root, tmp_path):
         for i in range(len(reader)):
             s = reader[i]
             n_frames += 1
             where = s.info.files["velodyne"]
-            assert s.points.shape[0] > 50_000 and torch.isfinite(s.points).all(), where
-            assert int(s.layer.min()) == 0 and int(s.layer.max()) == 63 and len(s.layer.unique()) == 64, where
+            full = is_full_scan(s.points)
+            assert torch.isfinite(s.points).all(), where
+            assert s.points.shape[0] > (50_000 if full else 0), where
+            assert laser_rows_error(s.points, s.layer) is None, (where, laser_rows_error(s.points, s.layer))
             assert s.info.image_size == s.image_hw and s.lidar_to_image.dtype == torch.float64, where
             assert ((s.points[:, 3] >= 0) & (s.points[:, 3] <= 1)).all(), where
             if not s.has_labels or len(s.boxes) == 0:
@@ -432,7 +440,52 @@ def test_every_real_frame_loads(kitti_root, tmp_path):
             assert (iou >= 0.7).all(), (where, b.names, iou)
             n_boxes += int(front.sum())
             near_car = (b.label == 0) & (b.occluded == 0) & (b.center[:, :2].norm(dim=1) < 40)
+            if not full:
+                near_car &= b.truncated < 0.5
             inside = points_in_boxes(s.points, b.center[near_car], b.size[near_car], b.yaw[near_car]).sum(1)
             assert (inside >= 10).all(), (where, inside)
             n_cars += int(near_car.sum())
     assert n_frames > 0 and n_boxes > 0
+
+
+def real_full_scan_frames(kitti_root: Path) -> list[tuple[str, str]]:
+    """(subset, frame id) of every full 360-degree scan found (``is_full_scan``) that has its
+    image_2 and calibration; skips the test when there is none."""
+    frames = []
+    for path in sorted(kitti_root.glob("*/velodyne/*.bin")):
+        d, fid = path.parent.parent, path.stem
+        if (d / "image_2" / f"{fid}.png").is_file() and (d / "calib" / f"{fid}.txt").is_file() and is_full_scan(load_scan(path)):
+            frames.append((d.name, fid))
+    if not frames:
+        pytest.skip(f"no full 360-degree scan under {kitti_root} (camera-view crops only): nothing to crop")
+    return frames
+
+
+def test_camera_view_crops_of_real_full_scans_keep_every_layer(kitti_root, tmp_path):
+    """Each full scan found, cropped to its camera's view (OpenPCDet's velodyne_reduced: the points in
+    front of the camera that project into image_2) and written to a KITTI folder of its own: the
+    reader sees a crop (``is_full_scan``), reads exactly the kept points, and its layer recovery
+    (scan order breaks on a crop, so the elevation fallback) gives every kept point the same layer as
+    the full scan's scan-order rows; the crop's rows are plausible and are those of the full scan's
+    lasers that reach the image (46 of 64 on the sample frames)."""
+    frames = real_full_scan_frames(kitti_root)
+    crops = tmp_path / "crops"
+    kept = write_camera_view_kitti(kitti_root, crops, frames)
+    for subset in sorted({sub for sub, _ in frames}):
+        ids = [fid for sub, fid in frames if sub == subset]
+        split = write_split_file(tmp_path / f"{subset}_frames.txt", ids)
+        full_reader = KittiReader(kitti_root, split, subset=subset)
+        crop_reader = KittiReader(crops, split, subset=subset)
+        for i, fid in enumerate(ids):
+            full, crop, where = full_reader[i], crop_reader[i], f"{subset}/{fid}"
+            raw = load_scan(kitti_root / subset / "velodyne" / f"{fid}.bin")
+            finite = torch.isfinite(raw).all(1)  # the reader drops the others; a crop keeps none of them
+            assert not kept[(subset, fid)][~finite].any() and crop.dropped["nonfinite"] == 0, where
+            mask = kept[(subset, fid)][finite]  # over the full reader's points
+            assert 0 < int(mask.sum()) < len(mask), where
+            assert is_full_scan(full.points) and not is_full_scan(crop.points), where
+            assert laser_rows_error(full.points, full.layer) is None, (where, laser_rows_error(full.points, full.layer))
+            assert torch.equal(crop.points, full.points[mask]), where
+            assert torch.equal(crop.layer, full.layer[mask]), (where, int((crop.layer != full.layer[mask]).sum()))
+            assert laser_rows_error(crop.points, crop.layer) is None, (where, laser_rows_error(crop.points, crop.layer))
+            assert len(crop.boxes) == len(full.boxes) and crop.image_hw == full.image_hw, where

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -18,6 +17,8 @@ from ragno.data.layers import (
     recover_layers,
     rows_are_plausible,
 )
+
+from factories import is_full_scan, laser_rows_error, load_scan
 
 
 def synthetic_scan(num_per_row: int = 90, ranges: tuple[float, ...] = (4.0, 9.0, 30.0), seed: int = 0) -> torch.Tensor:
@@ -148,6 +149,11 @@ def test_rows_must_go_top_first():
 
 
 # --- every real KITTI frame --------------------------------------------------------------------
+# Full 360-degree scans and camera-view crops (OpenPCDet's velodyne_reduced) alike, told apart per
+# frame by ``factories.is_full_scan``. A crop keeps the scan order but only the camera's ~82 degrees
+# of each row, so the order rows break there (``layers_from_order`` gives 0 and -1) and ragno
+# recovers the rows from elevation; that this agrees with the full scan's rows point for point is
+# checked on crops made from the full scans (test_kitti.py).
 
 
 def real_scans(kitti_root: Path) -> list[Path]:
@@ -156,43 +162,63 @@ def real_scans(kitti_root: Path) -> list[Path]:
     return scans
 
 
-def _load(path: Path) -> torch.Tensor:
-    return torch.from_numpy(np.fromfile(path, dtype=np.float32).reshape(-1, 4))
+def real_full_scans(kitti_root: Path) -> list[Path]:
+    """The full 360-degree scans among ``real_scans``; skips the test when there is none."""
+    full = [p for p in real_scans(kitti_root) if is_full_scan(load_scan(p))]
+    if not full:
+        pytest.skip(f"no full 360-degree scan under {kitti_root} (camera-view crops only): no scan-order rows to compare with")
+    return full
 
 
 def test_every_real_frame_has_64_rows_in_order(kitti_root):
+    """A full scan: 64 plausible rows in scan order, which auto keeps. A camera-view crop: its order
+    gives no 64 plausible rows, so auto falls back to elevation, whose rows are plausible for a crop
+    (``factories.laser_rows_error``)."""
     for path in real_scans(kitti_root):
-        pts = _load(path)
+        pts = load_scan(path)
         layer = layers_from_order(pts)
-        assert int(layer.max()) + 1 == 64, path
-        assert rows_are_plausible(pts, layer, 64), path
-        assert torch.equal(recover_layers(pts, 64, "auto"), layer), path
+        auto = recover_layers(pts, 64, "auto")
+        if is_full_scan(pts):
+            assert int(layer.max()) + 1 == 64, path
+            assert rows_are_plausible(pts, layer, 64), path
+            assert torch.equal(auto, layer), path
+        else:
+            assert not rows_are_plausible(pts, layer, 64), path
+            assert torch.equal(auto, layers_from_elevation(pts, 64)), path
+        assert laser_rows_error(pts, auto) is None, (path, laser_rows_error(pts, auto))
 
 
 def test_default_table_fits_every_real_frame(kitti_root):
-    # Per row, the median gap between a point's elevation and the table's model at its range.
+    """Per row, the median gap between a point's elevation and the table's model at its range.
+
+    Rows: scan order on a full scan; on a crop, ragno's rows (elevation: each point on its nearest
+    modelled laser, so a gap of up to half the 0.25-0.6 deg between lasers, ~0.15 deg, on its own):
+    a median below 0.02 deg still says that the points lie on the modelled lasers."""
     tan_e = torch.tan(torch.deg2rad(torch.tensor(HDL64E_TABLE, dtype=torch.float64)[:, 0]))
     height = torch.tensor(HDL64E_TABLE, dtype=torch.float64)[:, 1]
     for path in real_scans(kitti_root):
-        pts = _load(path)
-        layer = layers_from_order(pts)
+        pts = load_scan(path)
+        layer = layers_from_order(pts) if is_full_scan(pts) else recover_layers(pts, 64)
+        assert laser_rows_error(pts, layer) is None, (path, laser_rows_error(pts, layer))
         r = torch.hypot(pts[:, 0].double(), pts[:, 1].double())
         model = torch.atan2(r * tan_e[layer] + height[layer], r)
         gap = torch.rad2deg(elevation(pts) - model).abs()
-        # Median per row: sort by (row, gap), take the middle element of each row.
+        # Median per non-empty row: sort by (row, gap), take the middle element of each row.
         order = torch.argsort(layer.double() * 1e3 + gap)
         count = torch.bincount(layer, minlength=64)
         start = torch.cumsum(count, 0) - count
-        per_row = gap[order][start + (count - 1) // 2]
+        rows = count > 0
+        per_row = gap[order][(start + (count - 1) // 2)[rows]]
         assert float(per_row.max()) < 0.02, (path, per_row.max())  # measured <= 0.005 deg
 
 
 def test_elevation_agrees_with_order_on_shuffled_real_frames(kitti_root):
-    # Measured: 100 % of points on each of the six sample frames, also with a table fitted on
-    # three frames and checked on the other three (the model's residual is ~0.002 deg against
-    # >= 0.25 deg between neighbouring lasers). 99.9 % leaves room for frames from other drives.
-    for path in real_scans(kitti_root):
-        pts = _load(path)
+    # Full scans only (the reference is their scan order; crops: test_kitti.py builds them from
+    # full scans). Measured: 100 % of points on each of the six sample frames, also with a table
+    # fitted on three frames and checked on the other three (the model's residual is ~0.002 deg
+    # against >= 0.25 deg between neighbouring lasers). 99.9 % leaves room for frames from other drives.
+    for path in real_full_scans(kitti_root):
+        pts = load_scan(path)
         layer = layers_from_order(pts)
         perm = torch.randperm(len(pts), generator=torch.Generator().manual_seed(0))
         agree = (layers_from_elevation(pts[perm], 64) == layer[perm]).double().mean()

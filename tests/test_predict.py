@@ -310,10 +310,10 @@ def test_test_trim_picks_the_test_time_stage(tiny_synthetic_root: Path, tiny_che
 @pytest.mark.real_data
 def test_every_real_kitti_frame(kitti_root: Path, tiny_checkpoint: Path, tmp_path: Path) -> None:
     """The tiny synthetic network on every frame under $RAGNO_REAL_DATA/kitti: a label file that reads back and a picture each."""
-    frames = sorted(p.stem for p in (kitti_root / "training" / "velodyne").glob("*.bin"))
-    assert frames
-    split = tmp_path / "all.txt"
-    split.write_text("\n".join(frames) + "\n")
+    from factories import all_kitti_frames_split
+
+    split = all_kitti_frames_split(kitti_root, tmp_path)  # skips on a folder without training scans
+    frames = sorted(Path(split).read_text().split())
     out = tmp_path / "run"
     rc = _predict(out, f"ckpt={tiny_checkpoint}", "data=kitti", f"data.root={kitti_root}", f"data.splits.val={split}",
                   "data.loader.num_workers=0", "viz=true")

@@ -55,10 +55,22 @@ def test_paper_scale_study_on_real_datasets_plans_the_same_runs(tmp_path: Path) 
 def test_real_fit_steps_only_where_the_real_folder_is(tmp_path: Path) -> None:
     assert not any(s.name.startswith("real") for s in plan(_cfg(f"out={tmp_path}", "study.real.root=null")))
     assert not any(s.name.startswith("real") for s in plan(_cfg(f"out={tmp_path}", f"study.real.root={tmp_path / 'none'}")))
-    (tmp_path / "r" / "kitti" / "training").mkdir(parents=True)
+    root = tmp_path / "r" / "kitti"
+    for d in ("training/velodyne", "training/label_2", "ImageSets"):
+        (root / d).mkdir(parents=True)
+    assert not any(s.name.startswith("real") for s in plan(_cfg(f"out={tmp_path}", f"study.real.root={tmp_path / 'r'}")))  # no frame
+    for fid in ("000003", "000001"):
+        (root / "training" / "velodyne" / f"{fid}.bin").write_bytes(b"")
+        (root / "training" / "label_2" / f"{fid}.txt").write_text("")
+    (root / "training" / "velodyne" / "000002.bin").write_bytes(b"")  # no label: not a frame to fit
+    # Without ImageSets/trainval.txt: every labelled frame, listed in <out>/real/frames.txt.
+    steps = {s.name: s for s in plan(_cfg(f"out={tmp_path / 'o1'}", f"study.real.root={tmp_path / 'r'}"))}
+    listing = tmp_path / "o1" / "real" / "frames.txt"
+    assert listing.read_text().split() == ["000001", "000003"]
+    assert f"data.splits.train={listing}" in steps["real fit"].args
+    (root / "ImageSets" / "trainval.txt").write_text("000001\n")
     steps = {s.name: s for s in plan(_cfg(f"out={tmp_path}", f"study.real.root={tmp_path / 'r'}"))}
     fit, ev, pr = steps["real fit"], steps["real eval"], steps["real predict"]
-    root = tmp_path / "r" / "kitti"
     for s in (fit, ev, pr):  # trained and scored on the same frames
         assert "data=kitti" in s.args and f"data.root={root}" in s.args
         assert "data.splits.train=trainval" in s.args and "data.splits.val=trainval" in s.args
@@ -106,7 +118,10 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     steps = {"synth/transfer data", "train/cam_few", "train/3d_all", "eval/presets", "eval/transfer"}
     if real is not None and (real / "kitti" / "training").is_dir():
         assert set(times) == steps | {"train/real fit", "eval/real eval", "predict/real predict"}
-        frames = (real / "kitti" / "ImageSets" / "trainval.txt").read_text().split()
+        listing = real / "kitti" / "ImageSets" / "trainval.txt"
+        if not listing.is_file():  # a folder without that list: every labelled frame (study.real_steps)
+            listing = out / "real" / "frames.txt"
+        frames = listing.read_text().split()
         fit = json.loads((out / "real" / "eval" / "eval.json").read_text())
         assert {r["frames"] for r in fit["rows"]} == {len(frames)} and [r["layers"] for r in fit["rows"]] == [64, 16]
         assert "## Real KITTI frames: a model fitted to them alone" in text and f"the {len(frames)} real frames" in text

@@ -17,6 +17,8 @@ import torch
 
 from ragno.cli import main
 
+from factories import kitti_split_overrides
+
 
 def cheap(root: Path) -> list[str]:
     """Overrides of a seconds-long real training run (4 train frames, 2 val)."""
@@ -45,7 +47,8 @@ def compose(overrides: list[str]):
 @pytest.mark.slow
 def test_sweep_writes_one_summary_of_every_job(kitti_root: Path, tmp_path: Path) -> None:
     sweep = tmp_path / "sweep"
-    rc = main(["train", "-m", "merge=max,softmax", *cheap(kitti_root), f"hydra.sweep.dir={sweep}"])
+    splits = kitti_split_overrides(kitti_root, tmp_path, train=4, val=2)
+    rc = main(["train", "-m", "merge=max,softmax", *cheap(kitti_root), *splits, f"hydra.sweep.dir={sweep}"])
     assert rc == 0
     assert (sweep / "0" / "metrics.json").is_file() and (sweep / "1" / "metrics.json").is_file()
     for job in ("0", "1"):  # each run: resolved config, checkpoints, CSV and TensorBoard logs
@@ -60,7 +63,7 @@ def test_sweep_writes_one_summary_of_every_job(kitti_root: Path, tmp_path: Path)
         assert r["status"] == "ok"
         job = json.loads((sweep / r["job"] / "metrics.json").read_text())["metrics"]
         assert r["metrics"]["val/mAP"] == pytest.approx(job["val/mAP"])
-        assert r["metrics"]["global_step"] == 1.0  # 2 batches of 4 frames, 4 frames: 1 step
+        assert r["metrics"]["global_step"] == 1.0  # 4 training frames in one batch of 4: 1 step
     lines = (sweep / "summary.csv").read_text().splitlines()
     assert len(lines) == 3 and lines[0].startswith("job,overrides,status,preset,")
     assert lines[1].startswith("0,merge=max ")
@@ -110,6 +113,7 @@ def test_resume_mid_epoch_is_exact(kitti_root: Path, tmp_path: Path, monkeypatch
     monkeypatch.chdir(tmp_path)  # outside Hydra the run directory is the current one
     overrides = [
         *cheap(kitti_root),
+        *kitti_split_overrides(kitti_root, tmp_path, train=4, val=1),  # 4 steps of 1 frame, whatever the folder holds
         "data.loader.batch_size=1",
         "trainer.limit_train_batches=4",
         "checkpoint_every_n_steps=2",
@@ -159,6 +163,8 @@ def test_multirun_with_ddp_is_refused(tmp_path: Path, capsys) -> None:
 
 @pytest.mark.slow
 def test_ddp_two_cpu_processes_train_and_sync_validation(kitti_root: Path, tmp_path: Path) -> None:
+    # 2 ranks x 2 batches of 1 frame: 4 training frames; 2 different validation frames, one a rank.
+    splits = kitti_split_overrides(kitti_root, tmp_path, train=4, val=2, distinct_val=True)
     out = tmp_path / "run"
     cmd = [
         sys.executable,
@@ -166,6 +172,7 @@ def test_ddp_two_cpu_processes_train_and_sync_validation(kitti_root: Path, tmp_p
         "ragno.cli",
         "train",
         *cheap(kitti_root),
+        *splits,
         "data.loader.batch_size=1",
         "trainer.strategy=ddp",
         "trainer.devices=2",
@@ -210,6 +217,7 @@ def test_bf16_autocast_and_channels_last_run(kitti_root: Path, tmp_path: Path) -
         [
             "train",
             *cheap(kitti_root),
+            *kitti_split_overrides(kitti_root, tmp_path / "data", train=4, val=2),
             "trainer.precision=bf16-mixed",
             "trainer.fast_dev_run=true",
             "channels_last=true",
@@ -224,6 +232,7 @@ def test_bf16_autocast_and_channels_last_run(kitti_root: Path, tmp_path: Path) -
 @pytest.mark.slow
 def test_sweep_with_ddp_spawn_works(kitti_root: Path, tmp_path: Path) -> None:
     # ddp_spawn forks ranks inside the job instead of re-running the command line: safe in a sweep.
+    splits = kitti_split_overrides(kitti_root, tmp_path, train=4, val=2)  # 2 ranks x 2 batches of 1 frame
     sweep = tmp_path / "sweep"
     rc = main(
         [
@@ -231,6 +240,7 @@ def test_sweep_with_ddp_spawn_works(kitti_root: Path, tmp_path: Path) -> None:
             "-m",
             "merge=max",
             *cheap(kitti_root),
+            *splits,
             "data.loader.batch_size=1",
             "trainer.strategy=ddp_spawn",
             "trainer.devices=2",

@@ -199,6 +199,16 @@ def real_steps(cfg: DictConfig, out: Path) -> list[Step]:
     base = out / "real"
     run_dir, ckpt = base / "fit", base / "fit" / "checkpoints" / "last.ckpt"
     split = str(r.get("split", "trainval"))
+    if not (root / "ImageSets" / f"{split}.txt").is_file() and not Path(split).is_file():
+        # A folder without that ImageSets list (a user's own selection of frames): every labelled frame.
+        frames = sorted(p.stem for p in (root / "training" / "velodyne").glob("*.bin")
+                        if (root / "training" / "label_2" / f"{p.stem}.txt").is_file())
+        if not frames:
+            return []
+        base.mkdir(parents=True, exist_ok=True)
+        listing = base / "frames.txt"
+        write_text_atomic(listing, "\n".join(frames) + "\n")
+        split = str(listing)
     data = ["data=kitti", f"data.root={root}", f"data.splits.train={split}", f"data.splits.val={split}", *_list(r.get("data"))]
 
     def newer(f: Path) -> Callable[[], bool]:
