@@ -187,12 +187,26 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
             out = net(crop)
         loss(out, crop).total.backward()
 
+    cuda = device.startswith("cuda")
+
+    def peak_mib(fn) -> float | None:
+        """Peak CUDA memory (MiB) allocated while ``fn`` runs, weights and inputs included; None off CUDA."""
+        if not cuda:
+            return None
+        torch.cuda.synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        fn()
+        torch.cuda.synchronize(device)
+        return torch.cuda.max_memory_allocated(device) / 2**20
+
     net.eval()
     layers = layer_shapes(net, full, int(b.get("layer_depth", 3))) if b.get("layers", False) else []
     t_crop = _time(lambda: forward(crop), int(b.repeats), device)
     t_full = _time(lambda: forward(full), int(b.repeats), device)
+    mem_full = peak_mib(lambda: forward(full))
     net.train()
     t_train = _time(train_step, int(b.repeats), device)
+    mem_train = peak_mib(train_step)
     figures: dict[str, Any] = {}
     if b.get("flops", True):
         # Counted on the same samples and in the same modes as timed: eval for the forwards, train for the step.
@@ -226,6 +240,9 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
         "forward_backward_crop_s": t_train,
         "forward_full_s": t_full,
         "full_frames_per_s": 1.0 / t_full,
+        "training_samples_per_s": 1.0 / t_train,
+        "peak_memory_full_mib": mem_full,
+        "peak_memory_train_mib": mem_train,
         "layers": layers,
         **figures,
     }
@@ -301,10 +318,15 @@ def print_report(r: dict[str, Any], limits: bool = True) -> None:
     parts = ", ".join(f"{k} {v:,}" for k, v in r["parameters_by_part"].items())
     table = Table(title=f"{r['preset']}: {r['parameters']:,} parameters ({parts}); grid {r['grid'][0]} x {r['grid'][1]}, "
                         f"width {r['width']}, {r['voxels']} voxels; {r['device']}, {r['threads']} thread(s), {r['precision']}")
-    for col in ("forward, crop (s)", "forward + backward, crop (s)", "forward, full frame (s)", "full frames / s"):
+    cols = ["forward, crop (s)", "forward + backward, crop (s)", "forward, full frame (s)", "full frames / s", "training samples / s"]
+    cells = [f"{r['forward_crop_s']:.3f}", f"{r['forward_backward_crop_s']:.3f}", f"{r['forward_full_s']:.3f}",
+             f"{r['full_frames_per_s']:.2f}", f"{r['training_samples_per_s']:.2f}"]
+    if r.get("peak_memory_full_mib") is not None:  # CUDA: peak memory allocated, weights included
+        cols += ["peak MiB, full frame", "peak MiB, training step"]
+        cells += [f"{r['peak_memory_full_mib']:,.0f}", f"{r['peak_memory_train_mib']:,.0f}"]
+    for col in cols:
         table.add_column(col, justify="right")
-    table.add_row(f"{r['forward_crop_s']:.3f}", f"{r['forward_backward_crop_s']:.3f}", f"{r['forward_full_s']:.3f}",
-                  f"{r['full_frames_per_s']:.2f}")
+    table.add_row(*cells)
     console.print(table)
     if "flops" in r:
         if limits:
