@@ -71,6 +71,9 @@ arms:
   # instead of ~ volume^-1 (the paper's class sampling: small objects are picked more often).
   3d_all_crop320: {overrides: [model=3d_all, label_crop=true, augment.stages.0.width=320, augment.stages.0.height=320], seeds: [0]}
   3d_all_crop_uniform: {overrides: [model=3d_all, label_crop=true, augment.stages.0.volume_power=0], seeds: [0]}
+  # The BEV Base's 4x reduction at once on a sparse grid: Base stride 2 (no max-pool) on 0.25 m input cells,
+  # the same 0.5 m output cells.
+  3d_all_base2: {overrides: [model=3d_all, net.base_stride=2, voxel.out_stride=2, voxel.cell=0.25], seeds: [0]}
 questions:
   targets:
     title: "The recipe against PointPillars (scale=cpu, 8 epochs)"
@@ -89,7 +92,7 @@ questions:
     arms: [3d_all_paper, 3d_all, 3d_all_crop, 3d_all_warmup30, 3d_all_noclip, 3d_all_linear]
   more:
     title: "More of the issue's questions on 3D_all, one seed each (screens)"
-    arms: [3d_all, 3d_all_subcell, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
+    arms: [3d_all, 3d_all_subcell, 3d_all_prior01, 3d_all_radius1, 3d_all_width32, 3d_all_base2, 3d_all_pfn, 3d_all_regmerge, 3d_all_12ep]
   optimiser:
     title: "The optimiser on the fixed initialisation (3D_all, one seed each: screens)"
     arms: [3d_all, 3d_all_lr1e-3, 3d_all_warmup30, 3d_all_noclip, 3d_all_wd1e-4]
