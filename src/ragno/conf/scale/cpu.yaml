@@ -13,6 +13,9 @@
 # PointPillars keeps its own CPU recipe (conf/arch/scale/pointpillars_cpu.yaml).
 # These were chosen on the legacy initialisation; the fix that study found (variance-preserving FPN top-down
 # convolutions, a regression head starting at (0, 0, 2 m): net.init, conf/train.yaml) is every scale's.
+# Taken back one at a time on the fixed initialisation (3D_all, one seed each, against 50.9 ± 2.0 over 3 seeds):
+# label crops 38.9 (Cyclist 3.1), peak lr 1e-3 40.8, no clipping 46.0: still needed; a 30 % warm-up 52.6,
+# inside the noise: no longer needed, kept at 0.1 because every 3-seed result of the study used it.
 label_crop: false
 voxel:
   cell: 0.125

@@ -58,7 +58,7 @@ arms:
   3d_all_linear: {overrides: [model=3d_all, net.size=linear], seeds: [0]}
   # More questions of the issue, one seed each (screens: a difference under ~2 x the seed std means nothing).
   3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
-  3d_all_prior01: {overrides: [model=3d_all, net.prior=0.1], seeds: [0]}
+  3d_all_prior01: [model=3d_all, net.prior=0.1]   # three seeds: the one screen far outside the noise
   3d_all_radius1: {overrides: [model=3d_all, targets.min_radius=1], seeds: [0]}
   3d_all_width32: {overrides: [model=3d_all, net.width=32], seeds: [0]}
   3d_all_pfn: {overrides: [model=3d_all, encoder=pfn, voxel.max_group=32], seeds: [0]}
