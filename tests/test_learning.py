@@ -79,7 +79,7 @@ def test_decoded_targets_give_ap_one_on_synthetic(tmp_path: Path, monkeypatch: p
 # floor_3d_all_legacy) gave 16.8 ± 10.1 / 9.0 ± 3.6 %. (Before the training draws came from
 # (seed, epoch, index) alone, the same arm gave 81.4 / 50.0, 79.3 / 46.0, 80.0 / 44.0 %: with 12
 # validation frames, a few pedestrians and cyclists move its mAP by 10 points; on the study's 50
-# validation frames 3D_all seed 0 is 49.0 % before, 49.9 % after.)
+# validation frames 3D_all seed 0 is 49.0 % before, 49.9 % after: one seed, an indication only.)
 RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.70, 0.30
 RAGNO_RUN = ["model=3d_all", "threads=1", "trainer.max_epochs=30", "trainer.check_val_every_n_epoch=30"]
 
