@@ -59,6 +59,15 @@ arms:
   # More questions of the issue, one seed each (screens: a difference under ~2 x the seed std means nothing).
   3d_all_subcell: {overrides: [model=3d_all, encoder.subcell=true], seeds: [0]}
   3d_all_prior01: [model=3d_all, net.prior=0.1]   # three seeds: the one screen far outside the noise
+  # The prior 0.1 on every other preset and on the AP-floor run, three seeds each (is it the new default?).
+  cam_few_prior01: [model=cam_few, net.prior=0.1]
+  cam3d_few_prior01: [model=cam3d_few, net.prior=0.1]
+  3d_few_prior01: [model=3d_few, net.prior=0.1]
+  floor_3d_all_prior01:
+    overrides: [model=3d_all, net.prior=0.1, threads=1, trainer.max_epochs=30, trainer.check_val_every_n_epoch=30]
+    data: *floor_data
+  cam_all_prior01: [model=cam_all, net.prior=0.1]
+  cam3d_all_prior01: [model=cam3d_all, net.prior=0.1]
   3d_all_radius1: {overrides: [model=3d_all, targets.min_radius=1], seeds: [0]}
   3d_all_width32: {overrides: [model=3d_all, net.width=32], seeds: [0]}
   3d_all_pfn: {overrides: [model=3d_all, encoder=pfn, voxel.max_group=32], seeds: [0]}
@@ -99,6 +108,10 @@ questions:
   data:
     title: "Data: whole frames against the paper's label crop, a larger crop, and the crop's class sampling (3D_all, one seed each)"
     arms: [3d_all, 3d_all_crop, 3d_all_crop320, 3d_all_crop_uniform]
+  prior:
+    title: "The heads' prior score: 0.01 (the paper's, RetinaNet's) against CenterPoint's 0.1, three seeds each"
+    arms: [3d_all, 3d_all_prior01, cam_few, cam_few_prior01, cam3d_few, cam3d_few_prior01, 3d_few, 3d_few_prior01,
+           cam_all, cam_all_prior01, cam3d_all, cam3d_all_prior01, floor_3d_all, floor_3d_all_prior01]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
