@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_module
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.voxelize import voxelize
-from ragno.models.pfn import NUM_PFN_INPUTS, PFNEncoder, pfn_inputs, pillar_keep
+from ragno.models.pfn import NUM_PFN_INPUTS, PFNEncoder, pfn_inputs, pillar_keep, pillar_max
 from ragno.structures import Batch, Boxes
 
 GRID = BEVGrid(x_range=(0.0, 4.0), y_range=(-2.0, 2.0), cell=0.5, out_stride=2)  # 8 x 8 pillars
@@ -50,6 +50,38 @@ def test_decoration_by_hand() -> None:
     x1 = pfn_inputs(grouped, torch.tensor([[True, False, False]]), torch.tensor([[0, 2, 5]]), GRID, z_offset=0.0)
     torch.testing.assert_close(x1[0, 0, 4:7], torch.zeros(3))
     torch.testing.assert_close(x1[0, 0, 7:10], torch.tensor([-0.15, -0.15, -1.5]), atol=1e-6, rtol=0)
+
+
+def test_selected_points_are_the_rows_of_the_padded_decoration() -> None:
+    torch.manual_seed(4)
+    pts = torch.rand(300, 4) * torch.tensor([4.0, 4.0, 2.0, 1.0]) - torch.tensor([0.0, 2.0, 2.0, 0.0])
+    batch = _batch(pts, torch.arange(300) % 3)
+    full = pfn_inputs(batch.grouped_points, batch.grouped_mask, batch.voxel_coords, GRID, z_offset=-0.5)
+    select = batch.grouped_mask.clone()
+    select[::3] = False  # a subset of the real points: pillars the cap drops
+    flat = select.flatten().nonzero()[:, 0]
+    rows = pfn_inputs(batch.grouped_points, batch.grouped_mask, batch.voxel_coords, GRID, z_offset=-0.5, select=flat)
+    assert rows.shape == (int(select.sum()), NUM_PFN_INPUTS)
+    torch.testing.assert_close(rows, full[select], atol=0, rtol=0)
+
+
+def test_pillar_max_matches_scatter_reduce_values_and_gradients_ties_included() -> None:
+    torch.manual_seed(5)
+    pillar = torch.sort(torch.randint(0, 40, (400,))).values
+    feats = torch.rand(400, 6).round(decimals=1)  # coarse values: many ties at the max, some zeros
+    feats[::7] = 0.0
+    grad = torch.randn(50, 6)
+    a = feats.clone().requires_grad_()
+    out = pillar_max(a, pillar, 50)
+    (out * grad).sum().backward()
+    b = feats.clone().requires_grad_()
+    ref = b.new_zeros(50, 6).scatter_reduce(0, pillar[:, None].expand(-1, 6), b, reduce="amax", include_self=True)
+    (ref * grad).sum().backward()
+    torch.testing.assert_close(out, ref, atol=0, rtol=0)
+    positive = ref.index_select(0, pillar) > 0  # where the max is 0, scatter_reduce also gives the zero "self" a share
+    assert int(positive.sum()) > 300
+    torch.testing.assert_close(a.grad[positive], b.grad[positive])
+    assert bool((out[41:] == 0).all())  # pillars with no point
 
 
 def test_shapes_gradients_and_padding_never_matters() -> None:

@@ -19,8 +19,9 @@ Decisions:
 
 * Only real points (``grouped_mask``) pass the linear layer and the batch norm: padding never
   reaches the statistics or the max (the original normalises padded zeros too). The max is a
-  ``scatter_reduce`` over the real points; an empty result (a dropped pillar) is 0, which is what
-  an empty BEV cell holds (every feature is a ReLU output, >= 0).
+  ``scatter_reduce`` over the real points (``pillar_max``, with a backward of its own); an empty
+  result (a dropped pillar) is 0, which is what an empty BEV cell holds (every feature is a ReLU
+  output, >= 0).
 * The pillar cap (``max_pillars``: 16000 in training, 40000 at test, per sample, OpenPCDet's
   ``MAX_NUMBER_OF_VOXELS``) keeps the pillars with the most points, ties to the lower voxel index
   (the voxeliser's order: linear cell index), so the same input always keeps the same pillars.
@@ -45,7 +46,9 @@ from ragno.structures import Batch
 NUM_PFN_INPUTS = 10
 
 
-def pfn_inputs(points: Tensor, mask: Tensor, coords: Tensor, grid: BEVGrid, z_offset: float = -1.0) -> Tensor:
+def pfn_inputs(
+    points: Tensor, mask: Tensor, coords: Tensor, grid: BEVGrid, z_offset: float = -1.0, select: Tensor | None = None
+) -> Tensor:
     """The decorated points of the module docstring's table.
 
     Args:
@@ -53,9 +56,13 @@ def pfn_inputs(points: Tensor, mask: Tensor, coords: Tensor, grid: BEVGrid, z_of
         mask (Tensor[V, K], bool): True for a real point.
         coords (Tensor[V, 3], long): (sample, ix, iy) on ``grid``'s input cells.
         grid: the BEV grid; z_offset: the pillar centre's height (m).
+        select (Tensor[P], long, optional): only these points, as flat indices v * K + k into the
+            [V, K] slots (real points only, e.g. ``mask.flatten().nonzero()[:, 0]``).
 
     Returns:
-        Tensor[V, K, 10], float32 (rows of padded points are meaningless; select with ``mask``).
+        Tensor[V, K, 10], float32 (rows of padded points are meaningless; select with ``mask``); with
+        ``select``: Tensor[P, 10], the rows ``pfn_inputs(...).flatten(0, 1)[select]``, made without
+        the padded [V, K, 10] tensor (the PFN's forward: 5-10x fewer rows).
     """
     p = points.to(torch.float32)
     m = mask.to(torch.float32)[..., None]  # [V, K, 1]
@@ -63,7 +70,38 @@ def pfn_inputs(points: Tensor, mask: Tensor, coords: Tensor, grid: BEVGrid, z_of
     mean = (p[..., :3] * m).sum(dim=1) / count  # [V, 3]
     xc, yc = grid.cell_center(coords[:, 1], coords[:, 2])
     centre = torch.stack([xc, yc, torch.full_like(xc, float(z_offset))], dim=1)  # [V, 3]
-    return torch.cat([p, p[..., :3] - mean[:, None, :], p[..., :3] - centre[:, None, :]], dim=2)
+    if select is None:
+        return torch.cat([p, p[..., :3] - mean[:, None, :], p[..., :3] - centre[:, None, :]], dim=2)
+    pillar = select // p.shape[1]
+    q = p.flatten(0, 1).index_select(0, select)  # [P, 4]
+    return torch.cat([q, q[:, :3] - mean[pillar], q[:, :3] - centre[pillar]], dim=1)
+
+
+class _PillarMax(torch.autograd.Function):
+    """Per-pillar max of non-negative point features; the backward splits each pillar's gradient
+    evenly among the points that reach its max (as ``scatter_reduce(..., "amax")`` does), in three
+    [P, C] passes instead of ``scatter_reduce``'s generic backward (a third of PP_all's PFN step)."""
+
+    @staticmethod
+    def forward(ctx, feats: Tensor, pillar: Tensor, num_pillars: int) -> Tensor:  # type: ignore[override]
+        out = feats.new_zeros(num_pillars, feats.shape[1])
+        out.scatter_reduce_(0, pillar[:, None].expand_as(feats), feats, reduce="amax", include_self=True)
+        ctx.save_for_backward(feats, pillar, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+        feats, pillar, out = ctx.saved_tensors
+        hit = feats == out.index_select(0, pillar)  # [P, C]: the points at their pillar's max
+        hits = torch.zeros_like(out).index_add_(0, pillar, hit.to(out.dtype)).clamp_(min=1)
+        return torch.where(hit, (grad / hits).index_select(0, pillar), 0.0), None, None
+
+
+def pillar_max(feats: Tensor, pillar: Tensor, num_pillars: int) -> Tensor:
+    """Max over each pillar's points of ``feats`` (Tensor[P, C], >= 0; ``pillar`` Tensor[P] its pillar):
+    Tensor[num_pillars, C], 0 for a pillar with no point. The gradient is ``scatter_reduce``'s (ties
+    share it) except where a max is 0: there the ReLU before it passes no gradient either way."""
+    return _PillarMax.apply(feats, pillar, int(num_pillars))
 
 
 def pillar_keep(num_points: Tensor, sample: Tensor, cap: int | None) -> Tensor:
@@ -143,8 +181,8 @@ class PFNEncoder(nn.Module):
         self.num_dropped = int(V - keep.sum()) if cap is not None and V > cap else 0
         self.total_dropped += self.num_dropped
         valid = mask.to(torch.bool) & keep[:, None]
-        x = pfn_inputs(pts, mask, coords, self.grid, self.z_offset)  # [V, K, 10]
-        feats = self.net(x[valid])  # [P, width], >= 0
-        pillar = torch.arange(V, device=coords.device)[:, None].expand_as(valid)[valid]  # [P]
-        out = feats.new_zeros(V, self.out_channels)
-        return out.scatter_reduce(0, pillar[:, None].expand_as(feats), feats, reduce="amax", include_self=True)
+        select = valid.flatten().nonzero()[:, 0]  # [P] flat slots of the kept real points
+        x = pfn_inputs(pts, mask, coords, self.grid, self.z_offset, select=select)  # [P, 10]
+        feats = self.net(x)  # [P, width], >= 0
+        pillar = select // valid.shape[1]  # [P]
+        return pillar_max(feats, pillar, V)
