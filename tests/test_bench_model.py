@@ -33,3 +33,26 @@ def test_bench_model_defaults_to_the_paper_scale():
     b = random_batch(grid, (16, 24), 300, 3, "cpu")
     assert b.voxel_features.shape == (300, 15) and b.voxel_coords[:, 1:].unique(dim=0).shape[0] == 300
     assert bool((b.main_pixels[:, 0] < 24).all() and (b.main_pixels[:, 1] < 16).all())
+
+
+def test_bench_model_compile_reports_compile_times_and_counts_the_same_flops(monkeypatch):
+    """bench.compile=true: the dense stages are compiled (recorded here instead: a real compile of the
+    training step takes minutes on a CPU, tests/test_predict.py and tests/test_eval.py compile for real),
+    the first calls' extra seconds are reported, and the FLOPs are the eager network's."""
+    import torch
+
+    from ragno.speed import dense_modules
+
+    compiled = []
+    monkeypatch.setattr(torch.nn.Module, "compile", lambda self, *a, **k: compiled.append(self))
+    overrides = ["model=3d_all", "net.width=8", "voxel.cell=0.5", "bench.repeats=1", "bench.voxels=300", "bench.full=[32,48]",
+                 "bench.crop=[32,32]", "bench.limit_matmul=32", "bench.limit_conv=[4,8,8]"]
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        eager_cfg = compose("bench_model", overrides=overrides)
+        cfg = compose("bench_model", overrides=[*overrides, "bench.compile=true"])
+    eager, r = run(eager_cfg), run(cfg)
+    assert [type(m) for m in compiled] == [type(m) for m in dense_modules(build_network(cfg))] and compiled
+    assert set(r["compile_s"]) == {"forward_full", "forward_backward_crop"} and min(r["compile_s"].values()) >= 0
+    assert "compile_s" not in eager and "components" in eager and "components" not in r
+    for k in ("forward_crop", "forward_backward_crop", "forward_full"):
+        assert r["flops"][k]["flops"] == eager["flops"][k]["flops"]

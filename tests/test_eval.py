@@ -145,6 +145,24 @@ def test_eval_end_to_end_on_synthetic(tiny_synthetic_root: Path, tiny_checkpoint
     assert 0.15 < rows[1]["points"] / rows[0]["points"] < 0.35
 
 
+def test_eval_compiled_gives_the_eager_ap_and_reports_the_compile_time(
+    tiny_synthetic_root: Path, tiny_checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    data = tiny_data_overrides(tiny_synthetic_root)
+    rows = {}
+    for mode, extra in (("eager", []), ("compiled", ["eval.compile=true", "eval.channels_last=true"])):
+        out = tmp_path / mode
+        capsys.readouterr()
+        assert main(["eval", f"ckpt={tiny_checkpoint}", *data, "eval.layers=[64]", *extra, f"hydra.run.dir={out}"]) == 0
+        printed = capsys.readouterr().out
+        assert ("torch.compile: the first batch took" in printed) == (mode == "compiled")
+        rows[mode] = json.loads((out / "eval.json").read_text())["rows"]
+    (eager,), (compiled,) = rows["eager"], rows["compiled"]
+    assert compiled["points"] == eager["points"]
+    # Fused kernels round differently: near-equal scores of this one-epoch model may swap ranks.
+    assert abs(compiled["mAP"] - eager["mAP"]) < 0.02
+
+
 @pytest.mark.slow
 def test_eval_compares_checkpoints_of_a_sweep_dir(tiny_synthetic_root: Path, tiny_checkpoint: Path, tmp_path: Path) -> None:
     sweep = tmp_path / "sweep"

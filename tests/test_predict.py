@@ -330,3 +330,23 @@ def test_every_real_kitti_frame(kitti_root: Path, tiny_checkpoint: Path, tmp_pat
         want = torch.tensor([[*p["center"], p["side"]] for p in recs[fid]["proposals"]])
         assert torch.allclose(torch.cat([boxes.center[:, :2], boxes.size[:, :1]], 1), want, atol=0.015)
         assert cv2.imread(str(out / "viz" / f"{fid}.png")) is not None
+
+
+def test_compile_and_channels_last_give_the_eager_proposals_and_report_the_compile_time(
+    predicted: Path, tiny_synthetic_root: Path, tiny_checkpoint: Path, tmp_path: Path, capsys
+) -> None:
+    out = tmp_path / "compiled"
+    capsys.readouterr()
+    assert _predict(out, f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "compile=true", "channels_last=true") == 0
+    printed = capsys.readouterr().out
+    assert "torch.compile: the first batch took" in printed and "of compiling" in printed
+    _, eager = _frames(predicted)
+    _, compiled = _frames(out)
+    assert compiled.keys() == eager.keys()
+    for frame, record in eager.items():
+        rec, got = record["proposals"], compiled[frame]["proposals"]
+        # The same scores (fused kernels round differently): sorted, as near-equal scores of this
+        # one-epoch model may swap places in the top k.
+        want = torch.tensor(sorted(r["score"] for r in rec))
+        have = torch.tensor(sorted(r["score"] for r in got))
+        assert have.shape == want.shape and torch.allclose(have, want, atol=1e-4), frame

@@ -12,6 +12,7 @@ test-time trim come from the command.
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -24,6 +25,7 @@ from ragno.data.collate import collate
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.models.decode import Proposals
+from ragno.speed import CallTimes
 from ragno.structures import Batch, ProcessedSample
 
 #: Key of ragno's entry in a Lightning checkpoint.
@@ -227,25 +229,34 @@ def autocast(device: torch.device, precision: str):
     return torch.autocast(device.type, dtype=torch.bfloat16 if p == "bf16" else torch.float16)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def iter_proposals(
     model: TrainedModel,
     batches: Any,
     top_k: int | None = None,
     precision: str = "32",
+    times: CallTimes | None = None,
 ) -> Iterator[tuple[list[ProcessedSample], Batch, list[Proposals]]]:
     """Run the network over ``(items, Batch)`` pairs and decode each sample's proposals (on the CPU).
 
+    Under ``torch.inference_mode`` (no autograd bookkeeping at all; the outputs are only decoded).
+
     Args:
         top_k: proposals per sample (None: the checkpoint's training ``top_k``).
+        times: each batch's network seconds are added to it (the compile-time report of ``compile=true``).
     """
     module = model.module
     device = next(module.parameters()).device
     k = int(top_k) if top_k is not None else module.top_k
     for items, batch in batches:
         batch_dev = batch.to(device)
+        start = time.perf_counter()
         with autocast(device, precision):
             out = module.model(batch_dev)
+        if times is not None:
+            if device.type == "cuda":
+                torch.cuda.synchronize(device)
+            times.add(time.perf_counter() - start)
         props = module.propose(out, top_k=k)
         props = [Proposals(**{f.name: getattr(p, f.name).cpu() for f in dataclasses.fields(p)}) for p in props]
         yield items, batch, props

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import statistics
+import time
 from contextlib import nullcontext
 from typing import Any, Sequence
 
@@ -33,10 +34,11 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig
 from torch import Tensor, nn
 
-from ragno.bench.flops import component_rows, count_flops, gflops, measure_limits, percent, rate, run_times
+from ragno.bench.flops import component_rows, count_flops, gflops, measure_limits, percent, rate, run_times, sync
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.speed import prepare_network
 from ragno.structures import Batch, Boxes
 
 
@@ -167,8 +169,8 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
     device = str(b.device)
     grid = grid_from_config(cfg)
     net = build_network(cfg).to(device)
-    if b.channels_last:
-        net = net.to(memory_format=torch.channels_last)
+    compiled = bool(b.get("compile", False))
+    prepare_network(net, channels_last=bool(b.channels_last), compile=compiled)
     params = {k: sum(p.numel() for p in m.parameters()) for k, m in net.named_children()}
     amp = torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if str(b.precision) == "bf16" else nullcontext()
     loss = instantiate(cfg.loss)
@@ -199,23 +201,40 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
         torch.cuda.synchronize(device)
         return torch.cuda.max_memory_allocated(device) / 2**20
 
+    def first_call(fn) -> float | None:
+        """Seconds of ``fn``'s first call when compiled (the compile included), before the timed runs."""
+        if not compiled:
+            return None
+        sync(device)
+        t = time.perf_counter()
+        fn()
+        sync(device)
+        return time.perf_counter() - t
+
     net.eval()
-    layers = layer_shapes(net, full, int(b.get("layer_depth", 3))) if b.get("layers", False) else []
+    with torch.compiler.set_stance("force_eager"):  # the shapes' hooks see the eager modules
+        layers = layer_shapes(net, full, int(b.get("layer_depth", 3))) if b.get("layers", False) else []
+    first_full = first_call(lambda: forward(full))
     t_crop = _time(lambda: forward(crop), int(b.repeats), device)
     t_full = _time(lambda: forward(full), int(b.repeats), device)
     mem_full = peak_mib(lambda: forward(full))
     net.train()
+    first_train = first_call(train_step)
     t_train = _time(train_step, int(b.repeats), device)
     mem_train = peak_mib(train_step)
     figures: dict[str, Any] = {}
+    if compiled:
+        figures["compile_s"] = {"forward_full": max(first_full - t_full, 0.0), "forward_backward_crop": max(first_train - t_train, 0.0)}
     if b.get("flops", True):
-        # Counted on the same samples and in the same modes as timed: eval for the forwards, train for the step.
-        f_train = count_flops(train_step)
-        net.eval()
-        f_crop, f_full = count_flops(lambda: forward(crop)), count_flops(lambda: forward(full))
+        # Counted on the same samples and in the same modes as timed: eval for the forwards, train for
+        # the step; on the eager modules when compiled (the same operations; the counter sees them all).
+        with torch.compiler.set_stance("force_eager"):
+            f_train = count_flops(train_step)
+            net.eval()
+            f_crop, f_full = count_flops(lambda: forward(crop)), count_flops(lambda: forward(full))
         if limits is None:
             limits = limits_from_config(b, amp)
-        figures = {
+        figures |= {
             "flops": {
                 "forward_crop": rate(f_crop, t_crop, limits),
                 "forward_backward_crop": rate(f_train, t_train, limits),
@@ -223,7 +242,7 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
             },
             "limits": limits,
         }
-        if b.get("components", True):
+        if b.get("components", True) and not compiled:  # per-component hooks time eager modules only
             figures["components"] = component_rows(net, lambda: forward(full), device, int(b.repeats), limits)
     return {
         "preset": str(cfg.preset),
@@ -328,6 +347,10 @@ def print_report(r: dict[str, Any], limits: bool = True) -> None:
         table.add_column(col, justify="right")
     table.add_row(*cells)
     console.print(table)
+    if "compile_s" in r:
+        c = r["compile_s"]
+        console.print(f"{r['preset']}: torch.compile (dense stages) took {c['forward_full']:.1f} s on the first full-frame "
+                      f"forward and {c['forward_backward_crop']:.1f} s on the first training step (first call less the timed median)")
     if "flops" in r:
         if limits:
             console.print(limits_table(r["limits"], r["device"], r["threads"], r["precision"]))

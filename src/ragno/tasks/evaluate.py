@@ -36,6 +36,7 @@ from ragno.data.trim import eval_trim
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
 from ragno.metrics import BEVAveragePrecision
 from ragno.module import boxes_on_grid
+from ragno.speed import CallTimes, flag, prepare_network
 from ragno.tasks.train import run_dir, write_json
 from ragno.threads import apply_cpu_threads
 
@@ -161,8 +162,10 @@ def evaluate_model(
     layers: int | None,
     per_camera: bool,
     progress: Progress | None = None,
+    times: CallTimes | None = None,
 ) -> tuple[EvalRow, list[EvalRow]]:
-    """AP of one model at one layer count on ``reader`` (the command's split); per camera too if asked."""
+    """AP of one model at one layer count on ``reader`` (the command's split); per camera too if asked.
+    ``times`` collects the network's seconds per batch (``iter_proposals``)."""
     classes = tuple(cfg.data.classes)
     trim = str(cfg.eval.trim)
     dataset = PipelineDataset(
@@ -180,7 +183,7 @@ def evaluate_model(
     task = progress.add_task(f"{name} @ {layers or 'all'} layers", total=len(dataset)) if progress else None
     batches = loader(dataset, int(cfg.eval.batch_size), int(cfg.eval.num_workers))
     frames = points = 0
-    for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision)):
+    for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision), times):
         if not all(it.sample.has_labels for it in items):
             missing = [it.sample.info.frame_id for it in items if not it.sample.has_labels]
             raise DataError(f"split={cfg.split} of data={cfg.data.name}: frame(s) {missing} have no labels")
@@ -278,6 +281,10 @@ def run(cfg: DictConfig) -> EvalReport:
         apply_cpu_threads(e.get("threads", "auto"), int(e.num_workers), "eval.threads")
     paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
     models = [load_model(p, device) for p in paths]
+    compile_net = flag(e.get("compile", False), "eval.compile")
+    for m in models:
+        prepare_network(m.module.model, flag(e.get("channels_last", False), "eval.channels_last"), compile_net)
+    times = [CallTimes() for _ in models]
     _check_classes(models, classes)
     names = model_names(models)
     layers = resolve_layers(OmegaConf.to_object(e.layers) if isinstance(e.layers, ListConfig) else e.layers, int(cfg.data.num_layers))
@@ -288,8 +295,8 @@ def run(cfg: DictConfig) -> EvalReport:
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as progress:
         for n in layers:
-            for model, name in zip(models, names):
-                row, cam_rows = evaluate_model(model, name, cfg, reader, n, per_camera, progress)
+            for model, name, t in zip(models, names, times):
+                row, cam_rows = evaluate_model(model, name, cfg, reader, n, per_camera, progress, t)
                 report.rows.append(row)
                 report.camera_rows += cam_rows
     report.seconds = time.perf_counter() - start
@@ -309,5 +316,8 @@ def run(cfg: DictConfig) -> EvalReport:
     if fig:
         xlabel = "laser layers at test time" + (" (points kept as a share of the layers)" if e.trim == "uniform" else "")
         ap_by_layers(fig, [*classes, "mAP"], out / "eval.png", title=f"BEV AP (IoU {float(e.iou):g}), {what}", xlabel=xlabel)
+    if compile_net:
+        for name, t in zip(names, times):
+            console.print(f"{name}: {t.summary('batch')}")
     console.print(f"eval: {len(models)} model(s) x {len(layers)} layer count(s) in {report.seconds:.1f} s -> {out}")
     return report

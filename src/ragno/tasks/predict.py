@@ -43,6 +43,7 @@ from ragno.export import (
 )
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
+from ragno.speed import CallTimes, flag, prepare_network
 from ragno.structures import IGNORE, Boxes, ProcessedSample
 from ragno.tasks.train import run_dir
 from ragno.threads import apply_cpu_threads
@@ -183,6 +184,9 @@ def run(cfg: DictConfig) -> PredictReport:
     if device.type == "cpu":
         apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.num_workers))
     model = load_one_model(cfg, device)
+    compile_net = flag(cfg.get("compile", False), "compile")
+    prepare_network(model.module.model, flag(cfg.get("channels_last", False), "channels_last"), compile_net)
+    times = CallTimes()
     classes = tuple(model.classes)
     height_prior = OmegaConf.to_container(cfg.height, resolve=True)
     heights = class_heights(classes, height_prior)
@@ -205,7 +209,7 @@ def run(cfg: DictConfig) -> PredictReport:
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as progress:
         task = progress.add_task(f"predict {model.name} on {cfg.data.name} {split}", total=len(dataset))
-        for items, _batch, props in iter_proposals(model, batches, top_k, str(cfg.precision)):
+        for items, _batch, props in iter_proposals(model, batches, top_k, str(cfg.precision), times):
             for item, p in zip(items, props):  # per frame: files are written one frame at a time
                 s = item.sample
                 p = keep_scores(p, float(cfg.min_score))
@@ -248,5 +252,7 @@ def run(cfg: DictConfig) -> PredictReport:
     console.print(f"json:     {report.json}")
     if report.viz is not None:
         console.print(f"pictures: {report.viz}/<frame>.png")
+    if compile_net:
+        console.print(times.summary("batch"))
     console.print(f"predict: {frames} in {report.seconds:.1f} s -> {out}")
     return report

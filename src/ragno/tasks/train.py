@@ -37,6 +37,7 @@ from ragno.console import wide_console
 from ragno.data.build import build_datamodule
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
+from ragno.speed import StepTimes, flag, prepare_network
 from ragno.threads import apply_cpu_threads
 
 # Strategies whose launcher re-runs the command line once per extra local rank.
@@ -217,16 +218,20 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     # Lightning warns that a mid-epoch resume is not exact unless the DataLoader itself is stateful:
     # here the data module holds the position and the loader starts at the next batch (exact).
     warnings.filterwarnings("ignore", message="You're resuming from a checkpoint that ended before the epoch ended")
-    trainer = make_trainer(cfg, out, callbacks)  # first: a Trainer option Lightning refuses stops before any data is read
+    channels_last = flag(cfg.get("channels_last", False), "channels_last")
+    compile_net = flag(cfg.get("compile", False), "compile")
+    step_times = [StepTimes()] if compile_net else []
+    trainer = make_trainer(cfg, out, [*callbacks, *step_times])  # first: a Trainer option Lightning refuses stops before any data is read
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
-    if cfg.get("channels_last", False):
-        module = module.to(memory_format=torch.channels_last)
+    prepare_network(module.model, channels_last=channels_last, compile=compile_net)
     with relaunchable_argv():
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
     metrics.setdefault("epoch", float(trainer.current_epoch))
     metrics.setdefault("global_step", float(trainer.global_step))
+    if step_times and step_times[0].compile_seconds() is not None:
+        metrics["compile_s"] = float(step_times[0].compile_seconds())
     if trainer.is_global_zero:
         write_json(out / "metrics.json", {"preset": cfg.preset, "metrics": metrics})
         classes = tuple(cfg.data.classes)
