@@ -514,3 +514,36 @@ def test_real_kitti_frames_stay_consistent(kitti_root: Path, tmp_path: Path) -> 
             checked += check_reader_consistency(kitti.KittiReader(kitti_root, split=str(split), subset=subset))
     assert checked > 0, f"no KITTI frames found under {kitti_root}"
 
+
+
+def _jitter_per_pixel(image: torch.Tensor, brightness: float, contrast: float, saturation: float, hue: float) -> torch.Tensor:
+    """The per-pixel float32 formulas that ``jitter_image`` computes with look-up tables (its former code)."""
+    import cv2
+    import numpy as np
+
+    x = image.numpy().astype(np.float32) * np.float32(brightness)
+    np.clip(x, 0.0, 255.0, out=x)
+    mean = float(cv2.cvtColor(x, cv2.COLOR_RGB2GRAY).mean())
+    x = (x - mean) * np.float32(contrast) + np.float32(mean)
+    np.clip(x, 0.0, 255.0, out=x)
+    if saturation != 1.0 or hue != 0.0:
+        hsv = cv2.cvtColor(x / 255.0, cv2.COLOR_RGB2HSV)
+        hsv[..., 1] = np.clip(hsv[..., 1] * np.float32(saturation), 0.0, 1.0)
+        hsv[..., 0] = np.mod(hsv[..., 0] + np.float32(hue * 360.0), 360.0)
+        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB) * 255.0
+    return torch.from_numpy(np.clip(np.rint(x), 0, 255).astype(np.uint8))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_jitter_image_equals_the_per_pixel_formulas(seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    h, w = (375, 1242) if seed == 0 else (int(torch.randint(1, 200, (1,), generator=g)), int(torch.randint(1, 300, (1,), generator=g)))
+    img = torch.randint(0, 256, (h, w, 3), generator=g, dtype=torch.uint8)
+    img[: h // 3] = img[: h // 3] // 8  # dark and saturated parts too
+    b, c, s = (0.5 + torch.rand(3, generator=g, dtype=torch.float64)).tolist()
+    hue = float(torch.rand(1, generator=g, dtype=torch.float64)) - 0.5
+    for args in ((b, c, 1.0, 0.0), (b, c, s, hue), (1.0, 1.0, 0.0, 0.3), (b, 0.0, s, -0.5)):
+        got, want = jitter_image(img, *args).int(), _jitter_per_pixel(img, *args).int()
+        diff = (got - want).abs()
+        # The mean grey is summed in another order: a value within float rounding of .5 may round the other way.
+        assert int(diff.max()) <= 1 and float((diff > 0).float().mean()) < 1e-3, (args, int(diff.max()), float((diff > 0).float().mean()))
