@@ -13,12 +13,12 @@ def test_features_land_on_their_cells() -> None:
     feats = torch.tensor([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]], requires_grad=True)
     coords = torch.tensor([[0, 0, 0], [1, 2, 3], [0, 4, 1]])
     bev = scatter_to_bev(feats, coords, batch_size=2, nx=5, ny=4)
-    assert bev.shape == (2, 2, 5, 4) and bev.is_contiguous()
+    assert bev.shape == (2, 2, 5, 4) and bev.is_contiguous(memory_format=torch.channels_last)
     assert bev[0, :, 0, 0].tolist() == [1.0, 2.0]
     assert bev[1, :, 2, 3].tolist() == [3.0, 4.0]
     assert bev[0, :, 4, 1].tolist() == [5.0, 6.0]
     assert bev.abs().sum().item() == 21.0  # nothing else is non-zero
-    (bev * torch.arange(bev.numel()).view_as(bev)).sum().backward()
+    (bev * torch.arange(bev.numel()).view(2, 2, 5, 4)).sum().backward()
     # d/dfeat = the flat index of the cell: b * 40 + c * 20 + ix * 4 + iy
     assert feats.grad.tolist() == [[0.0, 20.0], [51.0, 71.0], [17.0, 37.0]]
 

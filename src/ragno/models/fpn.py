@@ -135,18 +135,29 @@ class FPNCore(nn.Module):
 
     def stages(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Res1..Res4 of ``x`` (Tensor[B, c_in, H, W]): w, 2w, 4w, 8w channels at 1/4, 1/8, 1/16, 1/32."""
-        r1 = self.res1(self.base(x))
+        return self.stages_after_conv(self.base[0](x))
+
+    def stages_after_conv(self, y: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``stages`` from the Base convolution's output ``y`` on (its BatchNorm, ReLU, max-pool, Res1..Res4):
+        for a caller that computes that convolution itself (the BEV branch, from the voxels)."""
+        for layer in list(self.base)[1:]:
+            y = layer(y)
+        r1 = self.res1(y)
         r2 = self.res2(r1)
         r3 = self.res3(r2)
         r4 = self.res4(r3)
         return r1, r2, r3, r4
 
-    def forward(self, x: Tensor) -> list[Tensor]:
+    def forward(self, x: Tensor, after_base_conv: bool = False) -> list[Tensor]:
         """Tensor[B, c_in, H, W] -> [out16 (Tensor[B, 4w, ~H/16, ~W/16]), out8 (2w, ~1/8), out4 (w, ~1/4)].
 
         Sizes are exactly H/16, H/8, H/4 when H and W are divisible by 32 (otherwise rounded up).
+        ``after_base_conv``: ``x`` is already the Base convolution's output (``stages_after_conv``).
         """
-        r1, r2, r3, r4 = self.stages(x)
+        return self.top_down(*(self.stages_after_conv(x) if after_base_conv else self.stages(x)))
+
+    def top_down(self, r1: Tensor, r2: Tensor, r3: Tensor, r4: Tensor) -> list[Tensor]:
+        """The top-down path over Res1..Res4: [out16, out8, out4]."""
         out16 = self.lateral16(torch.cat([up_to(r4, r3), r3], dim=1))
         out8 = self.lateral8(torch.cat([up_to(out16, r2), r2], dim=1))
         out4 = self.lateral4(torch.cat([up_to(out8, r1), r1], dim=1))

@@ -26,10 +26,14 @@ from ragno.data.grid import BEVGrid
 from ragno.models.fpn import FPNCore
 from ragno.models.mlp import VoxelMLP
 from ragno.models.scatter import scatter_to_bev
+from ragno.models.sparse_conv import sparse_conv2d
 
 
 class BEVBranch(nn.Module):
     """Per-voxel linear layers -> scatter to the BEV grid -> BEV FPN core (Base Conv2D(w, w, 7, 2, 3)).
+
+    The scatter and the Base convolution are one sparse step (``sparse_conv2d``) where the Base runs at
+    stride 2; ``bev`` still makes the dense input map (pictures, diagnostics).
 
     Args:
         in_channels: per-voxel input features.
@@ -59,7 +63,13 @@ class BEVBranch(nn.Module):
         return scatter_to_bev(self.mlp(features), coords, batch_size, self.nx, self.ny)
 
     def forward(self, features: Tensor, coords: Tensor, batch_size: int) -> list[Tensor]:
-        return self.core(self.bev(features, coords, batch_size))
+        """The core's pyramid of ``bev(...)``; at a Base stride of 2 or 4 (7x7 convolution at stride 2) that
+        convolution is read straight from the voxels (``sparse_conv2d``: the same values, no dense input grid)."""
+        conv = self.core.base[0]
+        if conv.stride != (2, 2):
+            return self.core(self.bev(features, coords, batch_size))
+        y = sparse_conv2d(self.mlp(features), coords, batch_size, self.nx, self.ny, conv.weight, 2, int(conv.padding[0]))
+        return self.core(y, after_base_conv=True)
 
 
 def _need(name: str, t: Tensor | None, channels: int) -> Tensor:
