@@ -59,6 +59,20 @@ def sample_image_features(features: Tensor, pixels: Tensor, batch_index: Tensor)
     return out[:, :, 0].permute(0, 2, 1)[batch_index, rank]  # [B, C, Vmax] -> [V, C]
 
 
+def _axis_texels(lo: Tensor, hi: Tensor, frac: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """The 3 coarse texels along one axis that a fine bilinear sample reads, and their weights.
+
+    ``lo`` / ``hi`` (Tensor[V]) are the coarse positions (continuous texel index) of the two fine pixels
+    around the sample, ``frac`` its fraction between them: weight of texel t = (1 - frac) tri(lo - t)
+    + frac tri(hi - t), tri(d) = max(0, 1 - |d|). As hi - lo <= 1 (the map is the coarser one), 3 texels
+    from floor(lo) hold every non-zero weight. Returns (Tensor[V, 3] long, clamped to the map;
+    Tensor[V, 3] weights)."""
+    lo, hi = lo.clamp(0, size - 1), hi.clamp(0, size - 1)  # F.interpolate's and grid_sample's border clamp
+    t = lo.floor()[:, None] + torch.arange(3, device=lo.device, dtype=lo.dtype)  # [V, 3]
+    w = (1 - frac)[:, None] * (1 - (lo[:, None] - t).abs()).clamp(min=0) + frac[:, None] * (1 - (hi[:, None] - t).abs()).clamp(min=0)
+    return t.clamp(max=size - 1).long(), w
+
+
 def sample_upsampled(features: Tensor, size: tuple[int, int], pixels: Tensor, batch_index: Tensor) -> Tensor:
     """``sample_image_features(F.interpolate(features, size, bilinear), pixels, batch_index)``, exactly,
     without making the upsampled map.
@@ -66,9 +80,12 @@ def sample_upsampled(features: Tensor, size: tuple[int, int], pixels: Tensor, ba
     A bilinear sample at (u, v) reads the 4 upsampled pixels around it; each of those is itself a
     bilinear read of ``features`` at the position ``F.interpolate`` (align_corners=False) maps it to,
     ``src = max((i + 0.5) * in / out - 0.5, 0)``, clamped to the last row or column as both ops do.
-    So 4 reads of the coarse map per position give the same values (to float rounding) and the same
-    gradients, while the full-resolution map (C x H x W floats, 64 x 375 x 1242 for a KITTI frame at
-    the paper's width) is never made.
+    Along each axis the two reads of the coarse map lie within one texel of each other, so the whole
+    sample is a weighted sum of a 3 x 3 block of coarse texels (``_axis_texels``): one gather of 9 rows
+    of the channels-last map per position (``embedding_bag``; its backward one ``index_add_``), the same values (to float
+    rounding) and the same gradients, and the full-resolution map (C x H x W floats, 64 x 375 x 1242 for
+    a KITTI frame at the paper's width) is never made. (Before: 4 ``grid_sample`` reads per position,
+    whose CPU backward took 18-21 ms of Cam_few's 150-200 ms training step at ``scale=cpu``.)
 
     Args:
         features (Tensor[B, C, h, w]): the coarse map.
@@ -86,19 +103,33 @@ def sample_upsampled(features: Tensor, size: tuple[int, int], pixels: Tensor, ba
     if V == 0:
         return features.new_zeros(0, C)
     p = pixels.to(torch.float32)
-    x = (p[:, 0] - 0.5).clamp(0, W - 1)  # continuous pixel index; grid_sample's border padding clamps alike
+    x = (p[:, 0] - 0.5).clamp(0, W - 1)  # continuous fine pixel index; grid_sample's border padding clamps alike
     y = (p[:, 1] - 0.5).clamp(0, H - 1)
     x0, y0 = x.floor(), y.floor()
-    wx, wy = x - x0, y - y0
-    xs = torch.stack([x0, (x0 + 1).clamp(max=W - 1)])  # [2, V]
-    ys = torch.stack([y0, (y0 + 1).clamp(max=H - 1)])
-    # Where F.interpolate reads each upsampled pixel in the coarse map (its pixel index), as a
-    # continuous position (+0.5) for sample_image_features.
-    sx = ((xs + 0.5) * (w / W) - 0.5).clamp(min=0) + 0.5
-    sy = ((ys + 0.5) * (h / H) - 0.5).clamp(min=0) + 0.5
-    corners = torch.stack([
-        torch.stack([sx[b], sy[a]], dim=1) for a in (0, 1) for b in (0, 1)
-    ])  # [4, V, 2]: (y0, x0), (y0, x1), (y1, x0), (y1, x1)
-    vals = sample_image_features(features, corners.reshape(4 * V, 2), batch_index.repeat(4)).view(4, V, C)
-    wts = torch.stack([(1 - wy) * (1 - wx), (1 - wy) * wx, wy * (1 - wx), wy * wx]).to(vals.dtype)  # [4, V]
-    return (vals * wts[:, :, None]).sum(dim=0)
+    x1, y1 = (x0 + 1).clamp(max=W - 1), (y0 + 1).clamp(max=H - 1)
+    # Where F.interpolate reads each of the two fine pixels around the sample in the coarse map.
+    cx = lambda i: ((i + 0.5) * (w / W) - 0.5).clamp(min=0)  # noqa: E731
+    cy = lambda i: ((i + 0.5) * (h / H) - 0.5).clamp(min=0)  # noqa: E731
+    ix, wx = _axis_texels(cx(x0), cx(x1), x - x0, w)  # [V, 3]
+    iy, wy = _axis_texels(cy(y0), cy(y1), y - y0, h)
+    rows = ((batch_index[:, None, None] * h + iy[:, :, None]) * w + ix[:, None, :]).view(V, 9)
+    table = features.permute(0, 2, 3, 1).reshape(B * h * w, C)  # channels-last rows (a view if it is already)
+    return _WeightedRows.apply(table, rows, (wy[:, :, None] * wx[:, None, :]).view(V, 9))
+
+
+class _WeightedRows(torch.autograd.Function):
+    """out[v] = sum_j weights[v, j] table[rows[v, j]]: ``embedding_bag``'s fused forward (no [V, 9, C]
+    tensor), and a backward that adds each weighted output gradient to its rows (``index_add_``);
+    ``embedding_bag``'s own backward and ``index_select`` + sum were both 2x slower on a CPU."""
+
+    @staticmethod
+    def forward(ctx, table: Tensor, rows: Tensor, weights: Tensor) -> Tensor:  # type: ignore[override]
+        ctx.save_for_backward(rows, weights)
+        ctx.num_rows = table.shape[0]
+        return F.embedding_bag(rows, table, per_sample_weights=weights.to(table.dtype), mode="sum")
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+        rows, weights = ctx.saved_tensors
+        src = (grad[:, None, :] * weights[:, :, None].to(grad.dtype)).reshape(-1, grad.shape[1])
+        return grad.new_zeros(ctx.num_rows, grad.shape[1]).index_add_(0, rows.reshape(-1), src), None, None
