@@ -150,7 +150,7 @@ def test_eval_compiled_gives_the_eager_ap_and_reports_the_compile_time(
 ) -> None:
     data = tiny_data_overrides(tiny_synthetic_root)
     rows = {}
-    for mode, extra in (("eager", []), ("compiled", ["eval.compile=true", "eval.channels_last=true"])):
+    for mode, extra in (("eager", ["eval.channels_last=false"]), ("compiled", ["eval.compile=true", "eval.channels_last=true"])):
         out = tmp_path / mode
         capsys.readouterr()
         assert main(["eval", f"ckpt={tiny_checkpoint}", *data, "eval.layers=[64]", *extra, f"hydra.run.dir={out}"]) == 0

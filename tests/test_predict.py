@@ -332,12 +332,12 @@ def test_every_real_kitti_frame(kitti_root: Path, tiny_checkpoint: Path, tmp_pat
         assert cv2.imread(str(out / "viz" / f"{fid}.png")) is not None
 
 
-def test_compile_and_channels_last_give_the_eager_proposals_and_report_the_compile_time(
+def test_compile_without_channels_last_gives_the_eager_channels_last_proposals_and_reports_the_compile_time(
     predicted: Path, tiny_synthetic_root: Path, tiny_checkpoint: Path, tmp_path: Path, capsys
 ) -> None:
     out = tmp_path / "compiled"
     capsys.readouterr()
-    assert _predict(out, f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "compile=true", "channels_last=true") == 0
+    assert _predict(out, f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "compile=true", "channels_last=false") == 0
     printed = capsys.readouterr().out
     assert "torch.compile: the first batch took" in printed and "of compiling" in printed
     _, eager = _frames(predicted)

@@ -13,7 +13,7 @@ from ragno.cli import main
 from ragno.data.errors import DataError
 from ragno.models.fpn import FPNCore, FPNHead
 from ragno.models.pointpillars import PillarBackbone
-from ragno.speed import CallTimes, dense_modules, flag, prepare_network
+from ragno.speed import CallTimes, channels_last_choice, dense_modules, flag, prepare_network
 
 
 def _network(preset: str) -> nn.Module:
@@ -67,7 +67,7 @@ def test_flag_values():
         flag("yes", "eval.compile")
 
 
-@pytest.mark.parametrize("command,option", [("train", "compile=yes"), ("eval", "eval.compile=1"), ("predict", "channels_last=maybe")])
+@pytest.mark.parametrize("command,option", [("train", "compile=yes"), ("eval", "eval.compile=1"), ("predict", "compile=maybe")])
 def test_a_non_boolean_value_is_a_one_line_error(command, option, capsys, tmp_path):
     ckpt = [] if command == "train" else ["ckpt=none"]
     rc = main([command, option, *ckpt, f"hydra.run.dir={tmp_path}"])
@@ -101,3 +101,11 @@ def test_step_times_callback_times_each_step_and_gives_the_compile_seconds(caplo
     with caplog.at_level(logging.INFO, logger="ragno.speed"):
         cb.on_fit_end(_Trainer(), _Module())
     assert "first training step took" in caplog.text
+
+
+def test_channels_last_auto_is_on_for_the_cpu_only():
+    assert channels_last_choice("auto", "channels_last", "cpu") is True
+    assert channels_last_choice("auto", "channels_last", "cuda") is False
+    assert channels_last_choice(False, "channels_last", "cpu") is False and channels_last_choice(True, "x", "cuda") is True
+    with pytest.raises(DataError, match="eval.channels_last must be true, false or auto, got 'yes'"):
+        channels_last_choice("yes", "eval.channels_last", "cpu")

@@ -58,6 +58,21 @@ def dense_modules(net: nn.Module) -> list[nn.Module]:
     return found
 
 
+def channels_last_choice(value: Any, option: str, device_type: str) -> bool:
+    """``channels_last``'s value: true, false, or auto = on the CPU only.
+
+    Decision (auto): channels-last weights made every network faster on this CPU, one thread (Cam_few
+    at the paper scale, full frame: 1.59 -> 1.46 s; training steps at ``scale=cpu`` 1.0-1.1x), as the
+    max-pools and the convolutions' own layout conversions get cheaper; on a GPU that is not measured
+    yet (``scripts/gpu_check.sh`` measures both), so auto leaves CUDA as PyTorch's default.
+    """
+    if value == "auto":
+        return device_type == "cpu"
+    if isinstance(value, bool):
+        return value
+    raise DataError(f"{option} must be true, false or auto, got {value!r}")
+
+
 def prepare_network(net: nn.Module, channels_last: bool = False, compile: bool = False) -> nn.Module:
     """``net`` in place: its weights in channels-last memory format, and/or its dense stages compiled.
 

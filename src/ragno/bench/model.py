@@ -38,7 +38,7 @@ from ragno.bench.flops import component_rows, count_flops, gflops, measure_limit
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
-from ragno.speed import prepare_network
+from ragno.speed import channels_last_choice, prepare_network
 from ragno.structures import Batch, Boxes
 
 
@@ -149,9 +149,10 @@ def limits_from_config(b: DictConfig, amp: Any = None) -> dict[str, Any]:
     presets, and repeated runs in one process, reuse them)."""
     sizes = (int(b.get("limit_matmul", 2048)), tuple(int(v) for v in b.get("limit_conv", (128, 200, 200))),
              int(b.get("limit_repeats", 5)))
-    key = (str(b.device), torch.get_num_threads(), str(b.precision), bool(b.channels_last), *sizes)
+    channels_last = channels_last_choice(b.channels_last, "bench.channels_last", str(b.device).split(":")[0])
+    key = (str(b.device), torch.get_num_threads(), str(b.precision), channels_last, *sizes)
     if key not in _LIMITS:
-        _LIMITS[key] = measure_limits(str(b.device), *sizes, amp, bool(b.channels_last))
+        _LIMITS[key] = measure_limits(str(b.device), *sizes, amp, channels_last)
     return _LIMITS[key]
 
 
@@ -170,7 +171,7 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
     grid = grid_from_config(cfg)
     net = build_network(cfg).to(device)
     compiled = bool(b.get("compile", False))
-    prepare_network(net, channels_last=bool(b.channels_last), compile=compiled)
+    prepare_network(net, channels_last=channels_last_choice(b.channels_last, "bench.channels_last", device.split(":")[0]), compile=compiled)
     params = {k: sum(p.numel() for p in m.parameters()) for k, m in net.named_children()}
     amp = torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if str(b.precision) == "bf16" else nullcontext()
     loss = instantiate(cfg.loss)

@@ -27,7 +27,7 @@ eval:
   device: auto       # auto (cuda if available) | cpu | cuda | cuda:N
   threads: auto      # CPU: torch intra-op threads; auto = the cores left by eval.num_workers; null = PyTorch's
   precision: "32"    # 32 | bf16 | 16 (autocast)
-  channels_last: false # the networks' weights in channels-last memory format
+  channels_last: auto  # the networks' weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
   compile: false     # torch.compile each network (dynamic shapes); the summary prints each one's compile time (ragno.speed)
 
 hydra:

@@ -20,7 +20,7 @@ viz: false           # also viz/<frame>.png: image with the proposal cuboids abo
 device: auto         # auto (cuda if available) | cpu | cuda | cuda:N
 threads: auto        # CPU: torch intra-op threads; auto = the cores left by num_workers; null = PyTorch's
 precision: "32"      # 32 | bf16 | 16 (autocast)
-channels_last: false # the network's weights in channels-last memory format
+channels_last: auto  # the network's weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
 compile: false       # torch.compile the network (dynamic shapes); the summary prints the compile time (ragno.speed)
 batch_size: 1
 num_workers: ${data.loader.num_workers}

@@ -55,7 +55,8 @@ ckpt_path: null       # resume from this checkpoint (same step, optimiser and sc
 checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)
 threads: auto         # CPU runs: torch intra-op threads; auto = the cores left by data.loader.num_workers
                       # (oversubscribed cores slow training many times over); null = PyTorch's default
-channels_last: false  # the network's weights in torch.channels_last memory format (its convolutions' outputs follow)
+channels_last: auto   # the network's weights in channels-last memory format (its convolutions' outputs follow):
+                      # true | false | auto = on the CPU, where it is faster (ragno.speed)
 compile: false        # torch.compile the network (dynamic shapes); the log and metrics.json (compile_s) give the
                       # compile time: the first step less the later ones' median (ragno.speed: off by default)
 

@@ -36,7 +36,7 @@ from ragno.data.trim import eval_trim
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
 from ragno.metrics import BEVAveragePrecision
 from ragno.module import boxes_on_grid
-from ragno.speed import CallTimes, flag, prepare_network
+from ragno.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.tasks.train import run_dir, write_json
 from ragno.threads import apply_cpu_threads
 
@@ -283,7 +283,7 @@ def run(cfg: DictConfig) -> EvalReport:
     models = [load_model(p, device) for p in paths]
     compile_net = flag(e.get("compile", False), "eval.compile")
     for m in models:
-        prepare_network(m.module.model, flag(e.get("channels_last", False), "eval.channels_last"), compile_net)
+        prepare_network(m.module.model, channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type), compile_net)
     times = [CallTimes() for _ in models]
     _check_classes(models, classes)
     names = model_names(models)

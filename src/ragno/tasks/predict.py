@@ -43,7 +43,7 @@ from ragno.export import (
 )
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
-from ragno.speed import CallTimes, flag, prepare_network
+from ragno.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.structures import IGNORE, Boxes, ProcessedSample
 from ragno.tasks.train import run_dir
 from ragno.threads import apply_cpu_threads
@@ -185,7 +185,7 @@ def run(cfg: DictConfig) -> PredictReport:
         apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.num_workers))
     model = load_one_model(cfg, device)
     compile_net = flag(cfg.get("compile", False), "compile")
-    prepare_network(model.module.model, flag(cfg.get("channels_last", False), "channels_last"), compile_net)
+    prepare_network(model.module.model, channels_last_choice(cfg.get("channels_last", "auto"), "channels_last", device.type), compile_net)
     times = CallTimes()
     classes = tuple(model.classes)
     height_prior = OmegaConf.to_container(cfg.height, resolve=True)

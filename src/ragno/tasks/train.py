@@ -37,7 +37,7 @@ from ragno.console import wide_console
 from ragno.data.build import build_datamodule
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
-from ragno.speed import StepTimes, flag, prepare_network
+from ragno.speed import StepTimes, channels_last_choice, flag, prepare_network
 from ragno.threads import apply_cpu_threads
 
 # Strategies whose launcher re-runs the command line once per extra local rank.
@@ -218,7 +218,7 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     # Lightning warns that a mid-epoch resume is not exact unless the DataLoader itself is stateful:
     # here the data module holds the position and the loader starts at the next batch (exact).
     warnings.filterwarnings("ignore", message="You're resuming from a checkpoint that ended before the epoch ended")
-    channels_last = flag(cfg.get("channels_last", False), "channels_last")
+    channels_last = channels_last_choice(cfg.get("channels_last", "auto"), "channels_last", "cpu" if _on_cpu(cfg) else "cuda")
     compile_net = flag(cfg.get("compile", False), "compile")
     step_times = [StepTimes()] if compile_net else []
     trainer = make_trainer(cfg, out, [*callbacks, *step_times])  # first: a Trainer option Lightning refuses stops before any data is read
