@@ -282,8 +282,9 @@ def run(cfg: DictConfig) -> EvalReport:
     paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
     models = [load_model(p, device) for p in paths]
     compile_net = flag(e.get("compile", False), "eval.compile")
+    channels_last = channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type)
     for m in models:
-        prepare_network(m.module.model, channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type), compile_net)
+        prepare_network(m.module.model, channels_last, compile_net)
     times = [CallTimes() for _ in models]
     _check_classes(models, classes)
     names = model_names(models)
