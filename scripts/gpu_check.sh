@@ -56,6 +56,12 @@ for m in $PRESETS; do
     done
 done
 
+# channels_last=auto leaves CUDA in PyTorch's default layout: Cam_few in channels-last too, to decide it.
+for p in $PRECISIONS; do
+    step $R bench model model=cam_few $SCALE bench.device=$DEVICE bench.precision=$p bench.threads=$THREADS \
+        bench.layers=false bench.repeats=5 bench.channels_last=true bench.flops=false "bench.json=$OUT/bench_cam_few_${p}_cl.json"
+done
+
 ACCEL=$([ "$DEVICE" = cpu ] && echo cpu || echo gpu)
 RUN=/tmp/ragno_gpu_train
 rm -rf "$RUN"
@@ -78,7 +84,8 @@ for f in sorted(glob.glob(os.path.join(out, "bench_*.json"))):
         fl = r.get("flops", {})
         frac = lambda k: f"{100 * fl[k]['fraction_of_conv_limit']:.0f} %" if k in fl else "-"
         mem = lambda k: f"{r[k]:,.0f}" if r.get(k) is not None else "-"
-        rows.append(f"| {r['preset']} | {r['precision']} | {r['full_frames_per_s']:.1f} | {r['training_samples_per_s']:.1f} "
+        layout = " (channels-last)" if r.get("channels_last") else ""
+        rows.append(f"| {r['preset']}{layout} | {r['precision']} | {r['full_frames_per_s']:.1f} | {r['training_samples_per_s']:.1f} "
                     f"| {mem('peak_memory_full_mib')} | {mem('peak_memory_train_mib')} | {frac('forward_full')} | {frac('forward_backward_crop')} |")
 lim = None
 for f in sorted(glob.glob(os.path.join(out, "bench_*_32.json"))):

@@ -171,7 +171,8 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
     grid = grid_from_config(cfg)
     net = build_network(cfg).to(device)
     compiled = bool(b.get("compile", False))
-    prepare_network(net, channels_last=channels_last_choice(b.channels_last, "bench.channels_last", device.split(":")[0]), compile=compiled)
+    channels_last = channels_last_choice(b.channels_last, "bench.channels_last", device.split(":")[0])
+    prepare_network(net, channels_last=channels_last, compile=compiled)
     params = {k: sum(p.numel() for p in m.parameters()) for k, m in net.named_children()}
     amp = torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if str(b.precision) == "bf16" else nullcontext()
     loss = instantiate(cfg.loss)
@@ -255,6 +256,8 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
         "device": device,
         "threads": torch.get_num_threads(),
         "precision": str(b.precision),
+        "channels_last": channels_last,
+        "compile": compiled,
         "voxels": int(b.voxels),
         "forward_crop_s": t_crop,
         "forward_backward_crop_s": t_train,

@@ -9,7 +9,11 @@
 # - one-cycle max lr 3e-3 with a short warm-up (optim.pct_start=0.1 instead of 0.3: nothing learned in
 #   the first 2.4 epochs) and the gradient norm clipped at 10 (trainer.gradient_clip_val; the first steps'
 #   norms reach ~90 and the validation loss spiked at the one-cycle peak without it);
-# - the side regressed as log s (net.size=log; one relative scale for 1 m pedestrians and 4 m cars).
+# - the side regressed as log s (net.size=log; one relative scale for 1 m pedestrians and 4 m cars);
+# - the classification head starting at score 0.1 (net.prior=0.1, CenterPoint's bias -2.19) instead of
+#   RetinaNet's 0.01, measured over 3 seeds per preset (mAP, 64 layers; 0.01 -> 0.1): 3D_all 50.9 ± 2.0 ->
+#   60.3 ± 2.8, Cam3D_few 51.9 ± 2.1 -> 53.5 ± 1.2, 3D_few 47.3 ± 2.1 -> 49.2 ± 5.3, Cam_few 49.0 ± 1.5 ->
+#   49.2 ± 0.6: never lower, far higher for 3D_all. The paper scale keeps 0.01 (train.yaml): not measured there.
 # PointPillars keeps its own CPU recipe (conf/arch/scale/pointpillars_cpu.yaml).
 # These were chosen on the legacy initialisation; the fix that study found (variance-preserving FPN top-down
 # convolutions, a regression head starting at (0, 0, 2 m): net.init, conf/train.yaml) is every scale's.
@@ -22,6 +26,7 @@ voxel:
 net:
   width: 16
   size: log
+  prior: 0.1
 backbone:
   input_scale: 0.5
 optim:

@@ -7,7 +7,8 @@
 name: learning
 kind: learning
 data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
-train: [scale=cpu]
+# net.prior=0.01: the prior every arm ran with before scale=cpu took 0.1 (the "prior" question); the *_prior01 arms set 0.1.
+train: [scale=cpu, net.prior=0.01]
 seeds: [0, 1, 2]
 eval_layers: [64, 8]
 only: []               # run just these arms (names; 3d_all/seed0: one training; 3d_all_legacy*: a prefix); [] = every arm
@@ -85,10 +86,14 @@ arms:
   3d_all_base2: {overrides: [model=3d_all, net.base_stride=2, voxel.out_stride=2, voxel.cell=0.25], seeds: [0]}
 questions:
   targets:
-    title: "The recipe against PointPillars (scale=cpu, 8 epochs)"
+    title: "The recipe against PointPillars (scale=cpu, 8 epochs, net.prior=0.1)"
     text: >
       The targets: 3D_all mAP >= PP_all's; Cam_few and Cam3D_few >= 0.9 x PP_all's; Pedestrian and Cyclist
-      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points.
+      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points. Cam_all and Cam3D_all have not been
+      run with net.prior=0.1 yet: their rows are the prior 0.01's (the "prior" table).
+    arms: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, pp_few, 3d_few_prior01, cam_all, cam3d_all]
+  targets_prior001:
+    title: "The same with the prior 0.01 (the recipe before the prior question)"
     arms: [pp_all, 3d_all, cam_few, cam3d_few, pp_few, 3d_few, cam_all, cam3d_all]
   init:
     title: "The initialisation defect: the same presets with net.init=legacy (before the fix)"
@@ -116,8 +121,8 @@ questions:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
   floor:
-    title: "The AP-floor test's training (tests/test_learning.py: 48 small frames, 30 epochs), over seeds"
-    arms: [floor_3d_all]
-curves: [pp_all, 3d_all, cam_few, cam3d_few, 3d_all_legacy]
+    title: "The AP-floor test's training (tests/test_learning.py: 48 small frames, 30 epochs), over seeds: with the prior 0.1 (the test's) and 0.01"
+    arms: [floor_3d_all_prior01, floor_3d_all]
+curves: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, 3d_all, 3d_all_legacy]
 diagnose: [3d_all, 3d_all_legacy]
 discussion: docs/results/learning_discussion.md
