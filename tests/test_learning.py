@@ -71,16 +71,16 @@ def test_decoded_targets_give_ap_one_on_synthetic(tmp_path: Path, monkeypatch: p
     _all_present_one(_target_ap(cfg, "val"))
 
 
-# R-AGNO-RPN (3D_all, the CPU scale's recipe) on 48 small synthetic frames (36 train, 12 val), 30 epochs
-# of 9 steps, one thread: about 5 minutes. Measured validation AP Car / mAP over seeds 0, 1, 2 (the
-# learning study's floor_3d_all arm, `ragno study study=learning`): 71.9 / 40.0 %, 81.5 / 38.6 %,
-# 79.9 / 31.3 %; the untrained network scores 0. The floor sits just under the weakest seed, so a
-# regression in learning fails here: the initialisation before the fix (net.init=legacy, arm
-# floor_3d_all_legacy) gave 16.8 ± 10.1 / 9.0 ± 3.6 %. (Before the training draws came from
-# (seed, epoch, index) alone, the same arm gave 81.4 / 50.0, 79.3 / 46.0, 80.0 / 44.0 %: with 12
-# validation frames, a few pedestrians and cyclists move its mAP by 10 points; on the study's 50
-# validation frames 3D_all seed 0 is 49.0 % before, 49.9 % after: one seed, an indication only.)
-RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.70, 0.30
+# R-AGNO-RPN (3D_all, the CPU scale's recipe, net.prior=0.1) on 48 small synthetic frames (36 train,
+# 12 val), 30 epochs of 9 steps, one thread: about 3-5 minutes. Measured validation AP Car / mAP over
+# seeds 0, 1, 2 (the learning study's floor_3d_all_prior01 arm, `ragno study study=learning`): 86.5 /
+# 53.2 %, 86.0 / 48.6 %, 82.4 / 47.0 % (85.0 ± 2.3 / 49.6 ± 3.2); the untrained network scores 0. With
+# the prior 0.01 (arm floor_3d_all): 71.9 / 40.0, 81.5 / 38.6, 79.9 / 31.3 %; the initialisation before
+# the fix (net.init=legacy, arm floor_3d_all_legacy): 16.8 ± 10.1 / 9.0 ± 3.6 %. The floor sits under the
+# weakest seed by about one standard deviation of the arm (this test's own run is one more draw: the
+# code's float rounding differs from the study's run), so a regression in learning fails here: the
+# prior 0.01's mean mAP (36.7) and the legacy init are below it.
+RAGNO_CAR_FLOOR, RAGNO_MAP_FLOOR = 0.78, 0.43
 RAGNO_RUN = ["model=3d_all", "threads=1", "trainer.max_epochs=30", "trainer.check_val_every_n_epoch=30"]
 
 
