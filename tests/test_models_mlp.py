@@ -27,27 +27,30 @@ def inputs(n: int, c: int, seed: int = 0) -> torch.Tensor:
 
 @pytest.mark.parametrize("layers", [1, 2])
 def test_training_forward_backward_and_running_stats_match_the_unfused_modules(layers):
+    """Against the unfused modules in float64: on these inputs (means far larger than the spreads)
+    PyTorch's own float32 BatchNorm1d backward on one thread is off by 3 % of the largest gradient,
+    the fused layer by 1e-6 of it, so float32 modules are no reference here."""
     torch.manual_seed(0)
     fused = VoxelMLP(10, 32, layers).train()
     for m in fused.modules():  # non-trivial affine parameters
         if isinstance(m, nn.BatchNorm1d):
             m.weight.data.uniform_(0.5, 2.0)
             m.bias.data.uniform_(-1.0, 1.0)
-    ref = copy.deepcopy(fused)
+    ref = copy.deepcopy(fused).double()
     x = inputs(3000, 10).requires_grad_()
-    x_ref = x.detach().clone().requires_grad_()
+    x_ref = x.detach().double().requires_grad_()
     grad_out = torch.randn(3000, 32)
     for _ in range(3):  # three steps: the running statistics are tracked the same way each time
         y, y_ref = fused(x), reference(ref, x_ref)
-        assert torch.allclose(y, y_ref, rtol=1e-4, atol=1e-4 * y_ref.abs().max().item())
+        assert torch.allclose(y.double(), y_ref, rtol=1e-4, atol=1e-5 * y_ref.abs().max().item())
         (y * grad_out).sum().backward()
-        (y_ref * grad_out).sum().backward()
-    assert torch.allclose(x.grad, x_ref.grad, rtol=1e-3, atol=1e-4 * x_ref.grad.abs().max().item())
+        (y_ref * grad_out.double()).sum().backward()
+    assert torch.allclose(x.grad.double(), x_ref.grad, rtol=1e-4, atol=1e-5 * x_ref.grad.abs().max().item())
     for (name, p), (_, p_ref) in zip(fused.named_parameters(), ref.named_parameters()):
-        assert torch.allclose(p.grad, p_ref.grad, rtol=1e-3, atol=1e-4 * p_ref.grad.abs().max().item()), name
+        assert torch.allclose(p.grad.double(), p_ref.grad, rtol=1e-4, atol=1e-5 * p_ref.grad.abs().max().item()), name
     for (name, b), (_, b_ref) in zip(fused.named_buffers(), ref.named_buffers()):
         if b.dtype.is_floating_point:
-            assert torch.allclose(b, b_ref, rtol=1e-4, atol=1e-5 * b_ref.abs().max().item()), name
+            assert torch.allclose(b.double(), b_ref, rtol=1e-5, atol=1e-6 * b_ref.abs().max().item()), name
         else:
             assert torch.equal(b, b_ref), name  # num_batches_tracked
 
