@@ -13,7 +13,7 @@
 # - the classification head starting at score 0.1 (net.prior=0.1, CenterPoint's bias -2.19) instead of
 #   RetinaNet's 0.01, measured over 3 seeds per preset (mAP, 64 layers; 0.01 -> 0.1): 3D_all 50.9 ± 2.0 ->
 #   60.3 ± 2.8, Cam3D_few 51.9 ± 2.1 -> 53.5 ± 1.2, 3D_few 47.3 ± 2.1 -> 49.2 ± 5.3, Cam_few 49.0 ± 1.5 ->
-#   49.2 ± 0.6: never lower, far higher for 3D_all. The paper scale keeps 0.01 (train.yaml): not measured there.
+#   49.2 ± 0.6, Cam_all 48.5 ± 0.8 -> 54.7 ± 1.0: never lower, far higher for 3D_all and Cam_all. The paper scale keeps 0.01 (train.yaml): not measured there.
 # PointPillars keeps its own CPU recipe (conf/arch/scale/pointpillars_cpu.yaml).
 # These were chosen on the legacy initialisation; the fix that study found (variance-preserving FPN top-down
 # convolutions, a regression head starting at (0, 0, 2 m): net.init, conf/train.yaml) is every scale's.

@@ -89,9 +89,9 @@ questions:
     title: "The recipe against PointPillars (scale=cpu, 8 epochs, net.prior=0.1)"
     text: >
       The targets: 3D_all mAP >= PP_all's; Cam_few and Cam3D_few >= 0.9 x PP_all's; Pedestrian and Cyclist
-      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points. Cam_all and Cam3D_all have not been
-      run with net.prior=0.1 yet: their rows are the prior 0.01's (the "prior" table).
-    arms: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, pp_few, 3d_few_prior01, cam_all, cam3d_all]
+      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points. Cam3D_all has not been run with
+      net.prior=0.1 yet: its row is the prior 0.01's (the "prior" table).
+    arms: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, pp_few, 3d_few_prior01, cam_all_prior01, cam3d_all]
   targets_prior001:
     title: "The same with the prior 0.01 (the recipe before the prior question)"
     arms: [pp_all, 3d_all, cam_few, cam3d_few, pp_few, 3d_few, cam_all, cam3d_all]
