@@ -1,8 +1,8 @@
 """The BEV core's first convolution read straight from the voxels, without the dense grid (speed).
 
 ``conv2d(scatter_to_bev(features, coords, B, nx, ny), weight, stride=2, padding=p)`` computed only
-where there is input. Most BEV cells are empty (a KITTI frame in view fills ~10 % of the 0.125 m
-grid, ~3 % of the paper's 0.0625 m one), so the dense 7 x 7 convolution multiplies zeros nearly
+where there is input. Most BEV cells are empty (the benchmark's 20k voxels fill 12.5 % of the 0.125 m
+grid and 3 % of the paper's 0.0625 m one), so the dense 7 x 7 convolution multiplies zeros nearly
 everywhere, and its backward makes the gradient of every one of those zeros.
 
 At stride s an input cell (ix, iy) reaches output (ox, oy) through tap (ki, kj) exactly when
