@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import cv2
+import lightning as L
 import numpy as np
 import pytest
 import torch
@@ -285,3 +286,14 @@ def kitti_split_overrides(root: Path, tmp: Path, train: int, val: int, distinct_
         f"data.splits.train={repeated_split(tmp / 'splits' / 'train_frames.txt', frames, train)}",
         f"data.splits.val={repeated_split(tmp / 'splits' / 'val_frames.txt', frames, val)}",
     ]
+
+
+class Kill(L.Callback):
+    """Simulates a kill: raises after optimiser step ``at`` (before that step's checkpoint)."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    def on_train_batch_end(self, trainer, *args) -> None:
+        if trainer.global_step >= self.at:
+            raise RuntimeError("killed")

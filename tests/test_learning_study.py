@@ -24,7 +24,7 @@ def test_plan_expands_arms_into_seeds(tmp_path: Path) -> None:
     steps = learning.plan(cfg)
     names = [(s.kind, s.name) for s in steps]
     assert names == [("train", "base/seed0"), ("train", "base/seed1"), ("eval", "base"), ("diagnose", "base"),
-                     ("train", "log/seed0"), ("eval", "log")]
+                     ("train", "log/seed0"), ("eval", "log"), ("eval", "base_val4")]
     train = {s.name: s for s in steps if s.kind == "train"}
     assert "seed=1" in train["base/seed1"].args and "net.size=log" in train["log/seed0"].args
     assert train["base/seed1"].out == (tmp_path / "o").resolve() / "runs" / "base" / "seed1"
@@ -33,6 +33,21 @@ def test_plan_expands_arms_into_seeds(tmp_path: Path) -> None:
     bad = _cfg(tmp_path / "o", tmp_path / "r", "study.questions.size.arms=[base,nope]")
     with pytest.raises(DataError, match="nope"):
         learning.plan(bad)
+
+
+def test_an_arm_evaluating_another_arms_runs_on_other_data(tmp_path: Path) -> None:
+    """runs_of: the other arm's checkpoints (its seeds), eval_data instead of the study's data, no trainings."""
+    steps = learning.plan(_cfg(tmp_path / "o", tmp_path / "r"))
+    ev = {s.name: s for s in steps if s.kind == "eval"}
+    ckpts = [a for a in ev["base_val4"].args if a.startswith("ckpt=")]
+    assert ckpts == [a for a in ev["base"].args if a.startswith("ckpt=")] and "runs/base/seed1" in ckpts[0]
+    assert "data.frames=8" in ev["base_val4"].args and "data.frames=6" not in ev["base_val4"].args
+    assert any(a.startswith("data.root=") for a in ev["base_val4"].args)  # the study's own synthetic cache
+    assert not any(s.name.startswith("base_val4") for s in steps if s.kind == "train")
+    assert learning.arms(_cfg(tmp_path / "o", tmp_path / "r"))["base_val4"]["seeds"] == [0, 1]
+    for src in ("nope", "base_val4"):  # an unknown arm; an arm that itself borrows its runs
+        with pytest.raises(DataError, match=f"runs_of={src}"):
+            learning.arms(_cfg(tmp_path / "o", tmp_path / "r", f"+study.arms.again.runs_of={src}"))
 
 
 def test_only_selects_arms_seeds_and_prefixes() -> None:
@@ -68,8 +83,13 @@ def test_tiny_learning_study_end_to_end(tmp_path: Path) -> None:
     assert learning.fmt(base["layers"]["64"]["mAP"]) == learning.fmt(maps)
     assert "| base | `model=3d_all` | 2 |" in text and "| log | `model=3d_all net.size=log` | 1 |" in text
     assert (out / "diagnose" / "base" / "diagnose.json").is_file() and "## Diagnoses" in text
+    other = json.loads((out / "evals" / "base_val4" / "eval.json").read_text())  # base's checkpoints, 4 other frames
+    assert {r["frames"] for r in other["rows"]} == {4} and {r["frames"] for r in ev["rows"]} == {3}
+    assert data["results"]["base_val4"]["seeds"] == [0, 1] and "| base_val4 | `model=3d_all` | 2 |" in text
     times = json.loads((out / "times.json").read_text())
-    assert {"train/base/seed0", "train/base/seed1", "train/log/seed0", "eval/base", "eval/log", "diagnose/base"} <= set(times)
+    assert {"train/base/seed0", "train/base/seed1", "train/log/seed0", "eval/base", "eval/log", "diagnose/base",
+            "eval/base_val4"} <= set(times)
+    assert not any(k.startswith("train/base_val4") for k in times)
     # A rerun trains nothing again.
     mtimes = {p: p.stat().st_mtime for p in out.glob("runs/*/*/metrics.json")}
     res = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)

@@ -17,7 +17,7 @@ import torch
 
 from ragno.cli import main
 
-from factories import kitti_split_overrides
+from factories import Kill, kitti_split_overrides
 
 
 def cheap(root: Path) -> list[str]:
@@ -68,17 +68,6 @@ def test_sweep_writes_one_summary_of_every_job(kitti_root: Path, tmp_path: Path)
     assert len(lines) == 3 and lines[0].startswith("job,overrides,status,preset,")
     assert lines[1].startswith("0,merge=max ")
     assert not list(sweep.glob("*.tmp"))
-
-
-class Kill(L.Callback):
-    """Simulates a kill: raises after optimiser step ``at`` (before that step's checkpoint)."""
-
-    def __init__(self, at: int) -> None:
-        self.at = at
-
-    def on_train_batch_end(self, trainer, *args) -> None:
-        if trainer.global_step >= self.at:
-            raise RuntimeError("killed")
 
 
 class Capture(L.Callback):

@@ -39,10 +39,15 @@ from ragno.tasks.train import write_json
 
 
 def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
-    """``study.arms`` as name -> {"overrides": [...], "seeds": [...], "data": [...] | None, "eval_split": str}.
+    """``study.arms`` as name -> {"overrides": [...], "seeds": [...], "data": [...] | None, "eval_split": str,
+    "runs_of": str | None, "eval_data": [...] | None}.
+
+    ``runs_of: ARM`` evaluates ARM's checkpoints (its seeds, no trainings of its own), on ``eval_data`` (the
+    evaluation's data overrides; default: the arm's data): e.g. the same models on a larger validation set.
 
     Raises:
-        DataError: an arm without overrides, a seed that is not an integer, or a question naming an unknown arm.
+        DataError: an arm without overrides, a seed that is not an integer, ``runs_of`` naming an arm that is
+            not defined or itself borrows its runs, or a question naming an unknown arm.
     """
     s = cfg.study
     default_seeds = [int(v) for v in OmegaConf.to_container(s.get("seeds", [0]), resolve=True)]
@@ -50,8 +55,11 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
     for name, node in OmegaConf.to_container(s.arms, resolve=True).items():
         if isinstance(node, list):
             node = {"overrides": node}
+        if isinstance(node, dict) and node.get("runs_of") is not None:
+            node = {"overrides": [], **node}
         if not isinstance(node, dict) or "overrides" not in node:
-            raise DataError(f"study.arms.{name} must be a list of overrides or {{overrides: [...], seeds: [...]}}")
+            raise DataError(f"study.arms.{name} must be a list of overrides or {{overrides: [...], seeds: [...]}} "
+                            "(or {runs_of: ARM, eval_data: [...]})")
         seeds = node.get("seeds", default_seeds)
         if not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
             raise DataError(f"study.arms.{name}.seeds must be a non-empty list of integers, got {seeds}")
@@ -60,7 +68,16 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
             "seeds": [int(v) for v in seeds],
             "data": [str(o) for o in node["data"]] if node.get("data") is not None else None,
             "eval_split": str(node.get("eval_split", "val")),
+            "runs_of": str(node["runs_of"]) if node.get("runs_of") is not None else None,
+            "eval_data": [str(o) for o in node["eval_data"]] if node.get("eval_data") is not None else None,
         }
+    for name, arm in out.items():
+        src = arm["runs_of"]
+        if src is None:
+            continue
+        if src not in out or out[src]["runs_of"] is not None:
+            raise DataError(f"study.arms.{name}.runs_of={src}: must name an arm of study.arms that trains its own runs")
+        arm["seeds"], arm["overrides"] = list(out[src]["seeds"]), list(out[src]["overrides"])
     for q, qn in OmegaConf.to_container(s.get("questions", {}), resolve=True).items():
         unknown = [a for a in qn.get("arms", []) if a not in out]
         if unknown:
@@ -82,6 +99,11 @@ def run_path(out: Path, arm: str, seed: int) -> Path:
     return out / "runs" / arm / f"seed{seed}"
 
 
+def runs_arm(table: dict[str, dict[str, Any]], name: str) -> str:
+    """The arm whose trainings ``name`` evaluates (itself, or its ``runs_of``)."""
+    return table[name]["runs_of"] or name
+
+
 def plan(cfg: DictConfig) -> list[Step]:
     """The learning study's steps in order (nothing runs here)."""
     out = Path(str(cfg.out)).expanduser().resolve()
@@ -91,7 +113,7 @@ def plan(cfg: DictConfig) -> list[Step]:
     layers = "[" + ",".join(str(int(v)) for v in OmegaConf.to_container(cfg.study.get("eval_layers", [64, 8]))) + "]"
     diagnose = _list(cfg.study.get("diagnose"))
     for name, arm in table.items():  # each arm's trainings, then its evaluation (and diagnosis)
-        for seed in arm["seeds"]:
+        for seed in arm["seeds"] if arm["runs_of"] is None else []:
             d = run_path(out, name, seed)
             steps.append(Step(
                 f"{name}/seed{seed}", "train",
@@ -99,11 +121,12 @@ def plan(cfg: DictConfig) -> list[Step]:
                  "ckpt_path=last", "trainer.enable_progress_bar=false"],
                 d, (lambda d=d: (d / "metrics.json").is_file()),
             ))
-        ckpts = [run_path(out, name, s) / "checkpoints" / "last.ckpt" for s in arm["seeds"]]
+        ckpts = [run_path(out, runs_arm(table, name), s) / "checkpoints" / "last.ckpt" for s in arm["seeds"]]
         d = out / "evals" / name
+        eval_data = _data(cfg, out, {**arm, "data": arm["eval_data"]}) if arm["eval_data"] is not None else _data(cfg, out, arm)
         steps.append(Step(
             name, "eval",
-            ["eval", f"ckpt={_hydra_list(ckpts)}", *_data(cfg, out, arm), f"split={arm['eval_split']}", f"eval.layers={layers}",
+            ["eval", f"ckpt={_hydra_list(ckpts)}", *eval_data, f"split={arm['eval_split']}", f"eval.layers={layers}",
              f"hydra.run.dir={d}"],
             d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
         ))
@@ -136,13 +159,14 @@ def run(cfg: DictConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     steps = plan(cfg)
     only = _list(cfg.study.get("only"))
-    trained = {s.name.split("/")[0] for s in steps if s.kind == "train"}
+    table = arms(cfg)
 
     def skip(step: Step) -> str | None:
         if only and not any(selected(step.name, o) for o in only):
             return "not in study.only"
-        if step.kind != "train" and step.name in trained and any(
-            not (s.out / "metrics.json").is_file() for s in steps if s.kind == "train" and s.name.split("/")[0] == step.name
+        src = runs_arm(table, step.name.split("/")[0])
+        if step.kind != "train" and any(
+            not (s.out / "metrics.json").is_file() for s in steps if s.kind == "train" and s.name.split("/")[0] == src
         ):
             return "waits for its trainings"
         return None
@@ -183,7 +207,8 @@ def arm_results(out: Path, name: str, arm: dict[str, Any]) -> dict[str, Any]:
     if not f.is_file():
         return {}
     ev = json.loads(f.read_text())
-    by_ckpt = {str((run_path(out, name, s) / "checkpoints" / "last.ckpt").resolve()): s for s in arm["seeds"]}
+    runs = arm.get("runs_of") or name
+    by_ckpt = {str((run_path(out, runs, s) / "checkpoints" / "last.ckpt").resolve()): s for s in arm["seeds"]}
     layers: dict[Any, dict[str, list[float]]] = {}
     per_seed: dict[int, dict[Any, dict[str, float]]] = {}
     for r in ev["rows"]:
@@ -245,7 +270,7 @@ def curves_figure(out: Path, names: Sequence[str], table: dict[str, dict], path:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    data = {n: epoch_curves(out, n, table[n]["seeds"]) for n in names}
+    data = {n: epoch_curves(out, runs_arm(table, n), table[n]["seeds"]) for n in names}
     data = {n: c for n, c in data.items() if c}
     if not data:
         return None
@@ -304,8 +329,8 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     out = Path(str(cfg.out)).expanduser().resolve()
     table = arms(cfg)
     results = {a: arm_results(out, a, table[a]) for a in table}
-    minutes = {a: [times[f"train/{a}/seed{k}"]["seconds"] / 60 for k in table[a]["seeds"] if f"train/{a}/seed{k}" in times]
-               for a in table}
+    minutes = {a: [times[f"train/{runs_arm(table, a)}/seed{k}"]["seconds"] / 60 for k in table[a]["seeds"]
+                   if f"train/{runs_arm(table, a)}/seed{k}" in times] for a in table}
     base = _list(s.train)
     parts = [f"# Learning study `{s.name}`", "",
              "Written by `ragno study study=" + str(s.name) + "` (do not edit by hand: rerun it). Each cell is mean ± standard "

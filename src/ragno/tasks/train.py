@@ -26,7 +26,7 @@ from typing import Any, Iterator, Sequence
 import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
-from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint, RichProgressBar
+from lightning.pytorch.callbacks import EMAWeightAveraging, LearningRateMonitor, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from lightning.pytorch.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
@@ -176,6 +176,11 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     if every:
         # Refreshes last.ckpt every N steps (save_top_k=0: no other file), so a mid-epoch kill loses < N steps.
         callbacks.append(ModelCheckpoint(dirpath=ckdir, save_top_k=0, save_last=True, every_n_train_steps=int(every)))
+    ema = ema_decay(cfg.get("ema"))
+    if ema is not None:
+        # Validation, last.ckpt / best.ckpt and the final weights are the average's (Lightning's callback; the
+        # checkpoint also keeps the raw weights and the average's state, so a resumed run continues both).
+        callbacks.append(EMAWeightAveraging(decay=ema))
     if wide_console().is_terminal:
         callbacks.append(RichProgressBar())
     loggers = [CSVLogger(out, name="csv", version=""), TensorBoardLogger(out, name="tensorboard", version="")]
@@ -188,6 +193,20 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     except (ValueError, TypeError, ImportError, MisconfigurationException) as e:  # a value Lightning refuses
         given = " ".join(f"trainer.{k}={v}" for k, v in kwargs.items() if k in str(e).lower())
         raise DataError(f"trainer options{' ' + given if given else ''}: {str(e).splitlines()[0]}") from e
+
+
+def ema_decay(value: Any) -> float | None:
+    """``ema``: None / false (off) or the decay of an exponential moving average of the weights, in (0, 1).
+
+    Raises:
+        DataError: anything else (``ema=1``, ``ema=true``, ``ema=fast``).
+    """
+    if value is None or value is False:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < float(value) < 1.0:
+        raise DataError(f"ema={value}: the decay of the weights' moving average must be a number in (0, 1), e.g. ema=0.99, "
+                        "or null (off)")
+    return float(value)
 
 
 def metrics_table(metrics: dict[str, float], classes: tuple[str, ...], title: str) -> Table:

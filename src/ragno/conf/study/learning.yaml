@@ -81,6 +81,17 @@ arms:
   # instead of ~ volume^-1 (the paper's class sampling: small objects are picked more often).
   3d_all_crop320: {overrides: [model=3d_all, label_crop=true, augment.stages.0.width=320, augment.stages.0.height=320], seeds: [0]}
   3d_all_crop_uniform: {overrides: [model=3d_all, label_crop=true, augment.stages.0.volume_power=0], seeds: [0]}
+  # The seed spread of 3D_all with the prior 0.1 (2.8 mAP points, over the target's 2), three seeds each: an
+  # exponential moving average of the weights (decay 0.99: ~2 of the 8 epochs' 50 steps); 12 epochs instead of 8;
+  # and the same trained models scored on 250 validation frames (the 50 and 200 more from the same simulator,
+  # frames 200-449) instead of 50: how much of the spread is the small validation set's.
+  3d_all_prior01_ema: [model=3d_all, net.prior=0.1, ema=0.99]
+  3d_all_prior01_12ep: [model=3d_all, net.prior=0.1, trainer.max_epochs=12]
+  3d_all_prior01_val250: {runs_of: 3d_all_prior01, eval_data: &val250 [data=synthetic, data.frames=450, data.val_fraction=0.5556,
+                                                                      data.sensor=hdl64, data.seed=0]}
+  pp_all_val250: {runs_of: pp_all, eval_data: *val250}
+  cam_few_prior01_val250: {runs_of: cam_few_prior01, eval_data: *val250}
+  cam3d_few_prior01_val250: {runs_of: cam3d_few_prior01, eval_data: *val250}
   # The BEV Base's 4x reduction at once on a sparse grid: Base stride 2 (no max-pool) on 0.25 m input cells,
   # the same 0.5 m output cells.
   3d_all_base2: {overrides: [model=3d_all, net.base_stride=2, voxel.out_stride=2, voxel.cell=0.25], seeds: [0]}
@@ -117,6 +128,13 @@ questions:
     title: "The heads' prior score: 0.01 (the paper's, RetinaNet's) against CenterPoint's 0.1, three seeds each"
     arms: [3d_all, 3d_all_prior01, cam_few, cam_few_prior01, cam3d_few, cam3d_few_prior01, 3d_few, 3d_few_prior01,
            cam_all, cam_all_prior01, cam3d_all, cam3d_all_prior01, floor_3d_all, floor_3d_all_prior01]
+  spread:
+    title: "The seed spread (target: std <= 2 mAP points): an EMA of the weights, 12 epochs, 250 validation frames instead of 50"
+    text: >
+      Three seeds each. The *_val250 rows score the very checkpoints of the row above them on 250 validation frames
+      (frames 200-449 of the same simulator: the 50 of every other table and 200 more): the same models, a larger sample.
+    arms: [3d_all_prior01, 3d_all_prior01_ema, 3d_all_prior01_12ep, 3d_all_prior01_val250, pp_all, pp_all_val250,
+           cam_few_prior01, cam_few_prior01_val250, cam3d_few_prior01, cam3d_few_prior01_val250]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
