@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import lightning as L
+import pytest
 import torch
 
 from ragno.data.grid import BEVGrid
 from ragno.models.rpn import build_rpn
-from ragno.module import RPNModule
+from ragno.module import RPNModule, one_cycle_pct
 
 from factories import fake_datamodule
 
@@ -46,3 +47,17 @@ def test_module_validation_logs_loss_and_uses_one_cycle():
     assert "val/loss" in trainer.callback_metrics
     sched = trainer.lr_scheduler_configs[0].scheduler
     assert isinstance(sched, torch.optim.lr_scheduler.OneCycleLR)
+
+
+def test_one_cycle_of_10_steps_with_a_10_percent_warm_up_runs():
+    """0.1 of 10 steps ends PyTorch's warm-up on step 0, a division by zero at the first step (a 2-epoch run
+    of 19 frames at batch 4 met it); the warm-up then takes 2 steps, and every other case is unchanged."""
+    assert one_cycle_pct(0.1, 10) == 0.2 and one_cycle_pct(0.1, 400) == 0.1 and one_cycle_pct(0.3, 10) == 0.3
+    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-3)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=1e-3, total_steps=10, pct_start=one_cycle_pct(0.1, 10))
+    lrs = []  # the lr of each of the 10 optimiser steps
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs.index(max(lrs)) == 1 and max(lrs) == pytest.approx(1e-3) and lrs[-1] < 1e-6

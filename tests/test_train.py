@@ -147,7 +147,8 @@ def test_multirun_with_ddp_is_refused(tmp_path: Path, capsys) -> None:
     )
     assert rc == 2
     err = capsys.readouterr().err
-    assert "relaunch the whole sweep" in err and "trainer.strategy=ddp_spawn" in err
+    assert "relaunch the whole sweep" in err and "trainer.strategy=ddp_spawn" in err and "hydra/launcher=slurm" in err
+    assert (tmp_path / "sweep" / "0" / "failed.json").is_file()  # the sweep's summary lists the job as failed
 
 
 @pytest.mark.slow

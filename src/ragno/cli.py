@@ -15,6 +15,8 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+from ragno.data.errors import DataError
+
 CONFIG_MODULE = "ragno.conf"
 CONFIG_PATH = f"pkg://{CONFIG_MODULE}"
 
@@ -157,29 +159,79 @@ def wrong_types(cfg, args: Sequence[str], compose_groups: Callable[[list[str]], 
     return None
 
 
+def in_multirun() -> bool:
+    """Whether this process runs a job of a Hydra multirun (``-m``)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def record_failure(message: str) -> None:
+    """In a multirun job, ``failed.json`` in the job's directory: the sweep summary's "failed" and its reason."""
+    import json
+
+    from hydra.core.hydra_config import HydraConfig
+
+    from ragno.data.io import write_text_atomic
+
+    if not in_multirun():
+        return
+    out = HydraConfig.get().runtime.output_dir
+    if out:
+        from pathlib import Path
+
+        write_text_atomic(Path(out) / "failed.json", json.dumps({"error": message}, indent=2) + "\n")
+
+
+def objective(cfg: Any, result: Any) -> float | None:
+    """What the task returns to Hydra: ``cfg.objective`` (e.g. ``val/mAP``) of a task that returns metrics, the
+    value a sweeper such as Optuna optimises; None for the other tasks, or when the run has no such metric
+    (no validation ran): then a warning names the metrics it has, and an Optuna trial counts as failed."""
+    key = cfg.get("objective") if hasattr(cfg, "get") else None
+    if key is None or not isinstance(result, dict):
+        return None
+    if key not in result:
+        print(f"warning: objective={key}: the run's final metrics have no such value (they have: {', '.join(sorted(result))})",
+              file=sys.stderr)
+        return None
+    return float(result[key])
+
+
 def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> int:
     """Run ``task(cfg)`` as a Hydra app with ``args`` as its command line."""
     import hydra
     from omegaconf import DictConfig
 
-    from ragno.data.errors import DataError
-
     status = {"rc": 0}
 
     @hydra.main(config_path=CONFIG_PATH, config_name=config, version_base="1.3")
-    def app(cfg: DictConfig) -> None:
+    def app(cfg: DictConfig) -> float | None:
         missing = missing_options(cfg)
         if missing:
             given = " ".join(f"{k}=..." for k in missing)
             print(f"error: {prog}: required option(s) not set: {', '.join(missing)} (add {given})", file=sys.stderr)
             status["rc"] = 2
-            return
+            return None
         try:
-            task(cfg)
+            return objective(cfg, task(cfg))
         except DataError as e:
             # Bad input stops at the boundary with its own message, not a stack trace.
             print(f"error: {e}", file=sys.stderr)
             status["rc"] = 2
+            record_failure(str(e))
+            return None
+        except Exception as e:
+            if not in_multirun():
+                raise
+            # One job of a sweep: its traceback in its log and failed.json, and the sweep goes on (Hydra's
+            # sweepers stop at a failed job before the summary; an Optuna trial returning None is a FAIL).
+            import traceback
+
+            traceback.print_exc()
+            status["rc"] = 1
+            record_failure(f"{type(e).__name__}: {e}")
+            return None
 
     problem = check_overrides(config, args)
     if problem:
@@ -187,11 +239,17 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
         return 2
     saved = sys.argv
     sys.argv = [prog, *args]
+    import logging
+
+    from ragno.tasks import sweep
+
+    logging.getLogger("alembic").setLevel(logging.WARNING)  # Optuna's storage imports it: "setup plugin ..." lines
+    sweep.FAILED_JOBS.clear()
     try:
         app()
     finally:
         sys.argv = saved
-    return status["rc"]
+    return status["rc"] or (1 if sweep.FAILED_JOBS else 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

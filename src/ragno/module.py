@@ -56,6 +56,14 @@ def component_grad_norms(model: nn.Module) -> dict[str, torch.Tensor]:
     return out
 
 
+def one_cycle_pct(pct_start: float, total_steps: int) -> float:
+    """``pct_start`` for ``OneCycleLR`` over ``total_steps``: the same, except where its warm-up would end on
+    step 0 exactly (``pct_start * total_steps == 1``, e.g. 0.1 of 10 steps), which divides by zero inside
+    PyTorch's scheduler at the first step; then the warm-up takes 2 steps (``2 / total_steps``)."""
+    if total_steps > 2 and abs(pct_start * total_steps - 1.0) < 1e-9:
+        return 2.0 / total_steps
+    return pct_start
+
 class RPNModule(L.LightningModule):
     """Training and validation of a region proposal network.
 
@@ -183,6 +191,6 @@ class RPNModule(L.LightningModule):
             return {"optimizer": opt, "lr_scheduler": {"scheduler": step, "interval": "epoch"}}
         if schedule != "one_cycle":
             raise ValueError(f"unknown learning-rate schedule {schedule!r} (one_cycle, step, constant)")
-        total = int(self.trainer.estimated_stepping_batches)
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.lr, total_steps=max(total, 1), pct_start=self.pct_start)
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.lr, total_steps=total, pct_start=one_cycle_pct(self.pct_start, total))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

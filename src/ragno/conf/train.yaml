@@ -12,6 +12,7 @@ defaults:
   - merge: softmax
   - trainer: default
   - arch: rpn         # the network: rpn (R-AGNO-RPN from the groups above) | pointpillars (model=pp_all sets it)
+  - search: null      # -m search=recipe: an Optuna search over the recipe (conf/search/recipe.yaml, ragno[cluster])
   - _self_            # before the preset and the scale, so that they set preset, net, optim, trainer
   - model: cam_few
   - scale: ${data}
@@ -50,6 +51,7 @@ loss:
 label_crop: true      # train on the paper's 256 x 256 label crops (augment stage 0); false: whole frames (scale=cpu)
 top_k: 20             # proposals per sample (KITTI 20, nuScenes 40)
 seed: 0
+objective: val/mAP    # the final metric that `ragno train` returns to Hydra: what a sweeper (search=recipe) maximises
 ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);
                       # `last`: this run dir's checkpoints/last.ckpt (with hydra.run.dir=<the run's dir>)
 checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)

@@ -3,8 +3,12 @@
 A Hydra ``Callback`` (registered in ``conf/train.yaml`` under ``hydra.callbacks``) that, when the
 multirun ends, reads ``<job dir>/metrics.json`` and ``<job dir>/.hydra/overrides.yaml`` of every job
 under the sweep directory and writes ``summary.json`` and ``summary.csv`` there (atomically), then
-prints a Rich table. A job without metrics.json (it failed or was killed) is listed with status
-"missing", never dropped.
+prints a Rich table. A job that failed (``failed.json``, written by ``ragno.cli``: its error) is listed
+with status "failed" and the error, one without either file (killed, or still queued) as "missing":
+never dropped. Either makes the sweep's ``ragno`` command exit with status 1 (``FAILED_JOBS``).
+
+With an Optuna sweeper (``search=recipe``) the summary also holds the best trial: its overrides, value
+and job directory (from the sweeper's ``optimization_results.yaml``), printed after the table.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from rich.table import Table
 from ragno.data.io import write_text_atomic
 
 SUMMARY_METRICS = ("val/mAP", "val/loss", "train/loss", "global_step")
+
+FAILED_JOBS: list[str] = []  # the last summary's jobs that failed or are missing (the CLI's exit status)
 
 
 def _finite(v: Any) -> Any:
@@ -58,18 +64,38 @@ def collect(sweep_dir: Path) -> list[dict[str, Any]]:
             "preset": None,
             "metrics": {},
         }
-        mfile = d / "metrics.json"
-        if mfile.is_file():
+        mfile, ffile = d / "metrics.json", d / "failed.json"
+        if ffile.is_file():
+            row.update(status="failed", error=str(json.loads(ffile.read_text()).get("error", "")))
+        elif mfile.is_file():
             data = json.loads(mfile.read_text())
             row.update(status="ok", preset=data.get("preset"), metrics={k: _finite(float(v)) for k, v in data.get("metrics", {}).items()})
         rows.append(row)
     return rows
 
 
-def write_summary(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
-    """Write ``summary.json`` (the rows) and ``summary.csv`` (job, overrides, status, every metric)."""
+def best_trial(sweep_dir: Path, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The Optuna sweeper's best trial (``optimization_results.yaml``): {"overrides", "value", "job"}; None
+    without that file (another sweeper) or for a multi-objective search (no single best)."""
+    f = sweep_dir / "optimization_results.yaml"
+    if not f.is_file():
+        return None
+    res = OmegaConf.to_container(OmegaConf.load(f), resolve=True)
+    if "best_params" not in res:
+        return None
+    overrides = [f"{k}={v}" for k, v in res["best_params"].items()]
+    job = next((r["job"] for r in rows if r["status"] == "ok" and set(overrides) <= set(r["overrides"])), None)
+    return {"overrides": overrides, "value": _finite(float(res["best_value"])), "job": job}
+
+
+def write_summary(sweep_dir: Path, rows: list[dict[str, Any]], best: dict[str, Any] | None = None) -> tuple[Path, Path]:
+    """Write ``summary.json`` (the rows, and ``best``: an Optuna search's best trial) and ``summary.csv``
+    (job, overrides, status, every metric)."""
     jpath, cpath = sweep_dir / "summary.json", sweep_dir / "summary.csv"
-    write_text_atomic(jpath, json.dumps({"sweep_dir": str(sweep_dir), "runs": rows}, indent=2, sort_keys=True) + "\n")
+    summary: dict[str, Any] = {"sweep_dir": str(sweep_dir), "runs": rows}
+    if best is not None:
+        summary["best"] = best
+    write_text_atomic(jpath, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     names = sorted({k for r in rows for k in r["metrics"]})
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -116,9 +142,18 @@ class SweepSummary(Callback):
         if not sweep_dir.is_dir():
             return
         rows = collect(sweep_dir)
-        jpath, _ = write_summary(sweep_dir, rows)
+        best = best_trial(sweep_dir, rows)
+        jpath, _ = write_summary(sweep_dir, rows, best)
         from ragno.console import wide_console
 
         console = wide_console()
         console.print(summary_table(rows, f"sweep: {len(rows)} runs"))
+        bad = [r for r in rows if r["status"] != "ok"]
+        FAILED_JOBS[:] = [r["job"] for r in bad]
+        for r in bad:
+            console.print(f"job {r['job']} {r['status']}: {r.get('error') or 'no metrics.json (killed or not run)'} ({r['dir']})",
+                          soft_wrap=True)
+        if best is not None:
+            console.print(f"best trial: {' '.join(best['overrides'])}  {config.get('objective', 'objective')} = "
+                          f"{best['value']:.4f}  (job {best['job']})", soft_wrap=True)
         console.print(f"summary: {jpath} (and summary.csv)")

@@ -17,7 +17,9 @@ from __future__ import annotations
 import contextlib
 import inspect
 import json
+import logging
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -39,6 +41,8 @@ from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
 from ragno.speed import StepTimes, channels_last_choice, flag, prepare_network
 from ragno.threads import apply_cpu_threads
+
+log = logging.getLogger(__name__)
 
 # Strategies whose launcher re-runs the command line once per extra local rank.
 SUBPROCESS_STRATEGIES = (
@@ -70,9 +74,19 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
     """The checkpoint ``trainer.fit`` resumes from: ``None`` (fresh), ``cfg.ckpt_path``, or for
     ``ckpt_path=last`` the run directory's ``checkpoints/last.ckpt`` (``None`` when it does not exist yet).
 
+    Inside a submitit job (``hydra/launcher=submitit_local`` or ``slurm``: ``SUBMITIT_EXECUTOR`` is set)
+    ``ckpt_path=null`` means ``last``: a job requeued after a preemption or a time-out runs the same
+    command again in the same job directory and continues from its last checkpoint.
+
     Raises DataError when an explicit path does not exist.
     """
     ckpt = cfg.get("ckpt_path")
+    if ckpt is None and os.environ.get("SUBMITIT_EXECUTOR"):
+        last = out / "checkpoints" / "last.ckpt"
+        if last.is_file():
+            log.warning("submitit job with %s: continuing from it (a requeued job)", last)
+            return str(last)
+        return None
     if ckpt is None:
         return None
     if str(ckpt) == "last":
@@ -122,8 +136,9 @@ def check_multirun_ddp(cfg: DictConfig) -> None:
     if multirun and world_size(cfg) > 1 and strategy in (*SUBPROCESS_STRATEGIES, "auto"):
         raise DataError(
             f"trainer.strategy={strategy} with {world_size(cfg)} processes in a Hydra multirun (-m): Lightning would "
-            "relaunch the whole sweep in every rank. In a sweep use trainer.strategy=ddp_spawn, or run each "
-            "configuration as its own `ragno train` (e.g. one srun per job with a SLURM launcher), or drop -m."
+            "relaunch the whole sweep in every rank. On a SLURM cluster run the sweep's jobs as SLURM jobs: "
+            "hydra/launcher=slurm (pip install ragno[cluster]; one task per GPU, Lightning takes its ranks from SLURM); "
+            "on one machine use trainer.strategy=ddp_spawn, or drop -m."
         )
 
 
