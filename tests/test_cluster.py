@@ -167,3 +167,13 @@ def test_optuna_search_of_three_trials_writes_and_prints_the_best(tiny_synthetic
     job = next(r for r in runs if r["job"] == summary["best"]["job"])
     assert job["metrics"]["val/loss"] == pytest.approx(min(losses)) and set(summary["best"]["overrides"]) <= set(job["overrides"])
     assert "best trial: " in res.stdout and f"val/loss = {min(losses):.4f}" in res.stdout
+
+
+def test_the_summary_shows_sampled_floats_short_and_keeps_them_whole_in_its_files() -> None:
+    from ragno.tasks.sweep import short_override
+
+    assert short_override("optim.lr=0.0020554062603827007") == "optim.lr=0.002055"
+    assert short_override("optim.pct_start=0.30031627823034684") == "optim.pct_start=0.3003"
+    assert short_override("model=3d_all") == "model=3d_all"
+    assert short_override("data.root=/data/kitti/training") == "data.root=/data/kitti/training"
+    assert short_override("net.prior=0.01") == "net.prior=0.01" and short_override("-m") == "-m"

@@ -120,6 +120,19 @@ def varying(rows: list[dict[str, Any]]) -> list[list[str]]:
     return [[o for o in r["overrides"] if o not in common] for r in rows]
 
 
+def short_override(override: str) -> str:
+    """``key=value`` with a long float value (a sampled one: ``optim.lr=0.0020554062603827007``) shown to 4
+    significant digits (``optim.lr=0.002055``); anything else unchanged. For the table only: the files keep
+    every digit."""
+    key, sep, value = override.partition("=")
+    if not sep or len(value) <= 8:
+        return override
+    try:
+        return f"{key}={float(value):.4g}"
+    except ValueError:
+        return override
+
+
 def summary_table(rows: list[dict[str, Any]], title: str) -> Table:
     """A Rich table: job, the swept overrides, status and ``SUMMARY_METRICS`` (mAP in %)."""
     table = Table(title=title)
@@ -130,7 +143,7 @@ def summary_table(rows: list[dict[str, Any]], title: str) -> Table:
         for m in SUMMARY_METRICS:
             v = r["metrics"].get(m)
             cells.append("-" if v is None else f"{100 * v:.2f}" if m == "val/mAP" else f"{v:.4g}")
-        table.add_row(r["job"], " ".join(swept), r["status"], *cells)
+        table.add_row(r["job"], " ".join(map(short_override, swept)), r["status"], *cells)
     return table
 
 
@@ -154,6 +167,6 @@ class SweepSummary(Callback):
             console.print(f"job {r['job']} {r['status']}: {r.get('error') or 'no metrics.json (killed or not run)'} ({r['dir']})",
                           soft_wrap=True)
         if best is not None:
-            console.print(f"best trial: {' '.join(best['overrides'])}  {config.get('objective', 'objective')} = "
+            console.print(f"best trial: {' '.join(map(short_override, best['overrides']))}  {config.get('objective', 'objective')} = "
                           f"{best['value']:.4f}  (job {best['job']})", soft_wrap=True)
         console.print(f"summary: {jpath} (and summary.csv)")
