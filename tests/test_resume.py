@@ -163,18 +163,18 @@ def test_a_study_killed_during_a_training_and_rerun_reports_the_same_numbers(tmp
 
     def cmd(out: Path) -> list[str]:
         return [sys.executable, "-m", "ragno.cli", "study", "study=tiny", f"out={out}", f"report={out / 'report'}",
-                "study.real.root=null", train]
+                "study.real.root=null", "study.seeds=[0]", train]
 
     ref = tmp_path / "uninterrupted"
     run_to_end(cmd(ref))
     out = tmp_path / "killed"
-    first = out / "runs" / "cam_few"
+    first = out / "runs" / "cam_few" / "seed0"
     assert kill_when(cmd(out), first / "checkpoints" / "last.ckpt", lambda step: step == 2) == 2
     assert not (first / "metrics.json").exists()
     run_to_end(cmd(out))
     for name in ("cam_few", "3d_all"):
-        got = json.loads((out / "runs" / name / "metrics.json").read_text())
-        assert got == json.loads((ref / "runs" / name / "metrics.json").read_text()), name
+        got = json.loads((out / "runs" / name / "seed0" / "metrics.json").read_text())
+        assert got == json.loads((ref / "runs" / name / "seed0" / "metrics.json").read_text()), name
     for group in ("presets", "transfer"):
         rows = json.loads((out / "evals" / group / "eval.json").read_text())["rows"]
         ref_rows = json.loads((ref / "evals" / group / "eval.json").read_text())["rows"]

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_module
 
 from ragno.cli import main
 from ragno.data.errors import DataError
-from ragno.tasks.study import findings, markdown_table, plan
+from ragno.tasks.study import aggregate, findings, judge, markdown_table, plan
 
 
 def _cfg(*overrides: str):
@@ -21,21 +21,31 @@ def _cfg(*overrides: str):
         return compose("study", overrides=list(overrides))
 
 
-def test_paper_study_plan_has_every_preset_ablation_and_evaluation(tmp_path: Path) -> None:
+def test_paper_study_plan_has_every_preset_ablation_and_evaluation_over_seeds(tmp_path: Path) -> None:
     steps = plan(_cfg(f"out={tmp_path}", "study.real.root=null"))
     trains = {s.name: s for s in steps if s.kind == "train"}
     presets = {"cam3d_all", "cam3d_few", "cam_all", "cam_few", "3d_all", "3d_few", "pp_all", "pp_few"}
-    assert presets <= set(trains) and len(trains) == 14
-    for s in trains.values():  # one scale and seed for every model
-        assert "scale=cpu" in s.args and "seed=0" in s.args and "ckpt_path=last" in s.args
-    assert "merge=max" in trains["cam_few_merge_max"].args and "trim=uniform" in trains["cam_few_trim_uniform"].args
-    assert trains["cam_few_seed1"].args.index("seed=1") > trains["cam_few_seed1"].args.index("seed=0")  # the run's seed wins
+    runs = presets | {"cam_few_merge_max", "cam_few_trim_uniform", "cam_few_fusion_late", "3d_all_crop"}
+    assert set(trains) == {f"{r}/seed{k}" for r in runs for k in (0, 1, 2)}  # 12 runs x 3 seeds
+    assert [s.name.split("/")[1] for s in trains.values()] == ["seed0"] * 12 + ["seed1"] * 12 + ["seed2"] * 12  # whole seeds first
+    for name, s in trains.items():  # one scale for every model, the seed last (it wins)
+        assert "scale=cpu" in s.args and "ckpt_path=last" in s.args and f"seed={name[-1]}" in s.args
+        assert s.out == tmp_path.resolve() / "runs" / name.split("/")[0] / f"seed{name[-1]}"
+        assert not [a for a in s.args[s.args.index(f"seed={name[-1]}") + 1:] if a.startswith("seed=")]
+    assert "merge=max" in trains["cam_few_merge_max/seed1"].args and "label_crop=true" in trains["3d_all_crop/seed2"].args
     evals = {s.name: s for s in steps if s.kind == "eval"}
-    assert set(evals) == {"presets+merge+trim+fusion", "seeds+crop", "transfer"}  # one eval per data and options: each model scored once
-    assert evals["presets+merge+trim+fusion"].args[1].count("last.ckpt") == 11
+    assert set(evals) == {"presets+merge+trim+fusion", "crop", "transfer"}  # one eval per data and options: each model scored once
+    ckpts = evals["presets+merge+trim+fusion"].args[1]
+    assert ckpts.count("last.ckpt") == 33 and all(f"cam_few/seed{k}/checkpoints" in ckpts for k in (0, 1, 2))
     assert "data=nuscenes" in evals["transfer"].args and "eval.topk=40" in evals["transfer"].args
+    assert evals["transfer"].args[1].count("last.ckpt") == 24
     assert steps[0].kind == "synth" and "format=nuscenes" in steps[0].args and "sensor=hdl32" in steps[0].args
     assert not any(s.done() for s in steps)
+    one = plan(_cfg(f"out={tmp_path}", "study.real.root=null", "study.seeds=[4]"))
+    assert {s.name for s in one if s.kind == "train"} == {f"{r}/seed4" for r in runs}
+    for bad in ("[]", "[0,0]", "[a]"):
+        with pytest.raises(DataError, match="study.seeds"):
+            plan(_cfg(f"out={tmp_path}", "study.real.root=null", f"study.seeds={bad}"))
 
 
 def test_paper_scale_study_on_real_datasets_plans_the_same_runs(tmp_path: Path) -> None:
@@ -78,23 +88,48 @@ def test_real_fit_steps_only_where_the_real_folder_is(tmp_path: Path) -> None:
     assert f"ckpt={fit.out / 'checkpoints' / 'last.ckpt'}" in ev.args and not ev.done()
 
 
-def _row(model: str, layers: int, m: float, ped: float = 0.0) -> dict:
-    return {"model": model, "layers": layers, "mAP": m, "ap": {"Car": m, "Pedestrian": ped, "Cyclist": 0.0}}
+def _row(model: str, layers: int, m: float, seed: int = 0, ped: float = 0.0) -> dict:
+    return {"model": model, "layers": layers, "seed": seed, "mAP": m, "ap": {"Car": m, "Pedestrian": ped, "Cyclist": 0.0}}
 
 
-def test_findings_compare_the_numbers_strictly() -> None:
-    presets = {"rows": [
-        _row("Cam_few", 64, 0.8), _row("Cam_few", 8, 0.7), _row("Cam_all", 64, 0.8), _row("Cam_all", 8, 0.6),
-        _row("3D_few", 64, 0.7), _row("3D_few", 8, 0.5), _row("3D_all", 64, 0.7), _row("3D_all", 8, 0.5),
-    ], "classes": ["Car", "Pedestrian", "Cyclist"]}
-    lines = findings({"presets": presets})
-    assert lines[0].startswith("_few beats _all at 8 test layers") and "does not hold" in lines[0]  # 3D: a tie
-    assert "lose the least" in lines[1] and "holds" in lines[1] and "does not" not in lines[1]  # 15 vs 20 points
-    merge = {"rows": [_row("Cam_few merge=softmax", 8, 0.5, ped=0.4), _row("Cam_few merge=max", 8, 0.5, ped=0.2)],
-             "classes": ["Car", "Pedestrian", "Cyclist"]}
-    assert "softmax beats max" in findings({"merge": merge})[0] and "holds" in findings({"merge": merge})[0]
-    table = markdown_table(presets["rows"][:4], ["Car", "Pedestrian", "Cyclist"])
-    assert "| 8 |  | Cam_few | **70.0** |" not in table and "| 8 | Cam_few | **70.0** | 0.0 | 0.0 | **70.0** |" in table
+def test_findings_are_judged_by_paired_differences_over_seeds() -> None:
+    """holds: mean paired difference > 2 standard errors; does not hold: < -2 SE; else inconclusive."""
+    assert judge([0.05, 0.06, 0.04])["verdict"] == "holds"
+    assert judge([-0.05, -0.06, -0.04])["verdict"] == "does not hold"
+    assert judge([0.05, -0.03, 0.04])["verdict"] == "inconclusive"  # mean 0.02, SE 0.026
+    assert judge([0.05])["verdict"] == "inconclusive" and judge([0.05])["n"] == 1  # one seed: no standard error
+    j = judge([0.02, 0.04, 0.06])
+    assert j["mean"] == pytest.approx(0.04) and j["std"] == pytest.approx(0.02) and j["n"] == 3
+    rows = []
+    for k, (cf, ca, tf, ta) in enumerate([(0.70, 0.60, 0.50, 0.55), (0.72, 0.61, 0.52, 0.50), (0.69, 0.60, 0.50, 0.52)]):
+        rows += [_row("Cam_few", 64, 0.8, k), _row("Cam_few", 8, cf, k), _row("Cam_all", 64, 0.82, k), _row("Cam_all", 8, ca, k),
+                 _row("3D_few", 64, 0.7, k), _row("3D_few", 8, tf, k), _row("3D_all", 64, 0.75, k), _row("3D_all", 8, ta, k)]
+    found = findings({"presets": {"rows": rows, "classes": ["Car", "Pedestrian", "Cyclist"]}})
+    few = next(f for f in found if f["finding"] == "few_beats_all")
+    assert few["layers"] == 8 and few["effects"]["Cam"]["verdict"] == "holds" and few["effects"]["3D"]["verdict"] == "inconclusive"
+    assert few["verdict"] == "holds for 1 of 2 families, does not hold for 0"
+    assert few["effects"]["Cam"]["mean"] == pytest.approx((0.10 + 0.11 + 0.09) / 3)
+    assert "Cam +10.0 ± 1.0 (n = 3, holds)" in few["text"]
+    image = next(f for f in found if f["finding"] == "image_loses_least")  # Cam loses 10-22, 3D 20-25 points
+    assert image["verdict"] == "holds" and "from 64 to 8 layers" in image["text"]
+    merge = {"rows": [_row("Cam_few merge=softmax", 8, 0.5, k, ped=0.4 + 0.01 * k) for k in range(3)]
+             + [_row("Cam_few merge=max", 8, 0.5, k, ped=0.2) for k in range(3)], "classes": ["Car", "Pedestrian", "Cyclist"]}
+    soft = findings({"merge": merge})[0]
+    assert soft["finding"] == "softmax_beats_max" and soft["verdict"] == "holds"
+    assert soft["effects"]["all"]["mean"] == pytest.approx(0.21 / 2)  # Pedestrian +0.21, Cyclist 0: the small classes' mean
+
+
+def test_tables_show_mean_and_std_over_seeds() -> None:
+    rows = [_row("Cam_few", 8, v, k) for k, v in enumerate((0.6, 0.7, 0.8))]
+    rows += [_row("3D_all", 8, v, k) for k, v in enumerate((0.5, 0.5, 0.5))]
+    agg = aggregate(rows, ["Car", "Pedestrian", "Cyclist"])
+    assert [a["model"] for a in agg] == ["Cam_few", "3D_all"] and agg[0]["mAP"] == [0.6, 0.7, 0.8] and agg[0]["seeds"] == [0, 1, 2]
+    table = markdown_table(agg, ["Car", "Pedestrian", "Cyclist"])
+    assert "| layers | model | n | Car |" in table
+    assert "| 8 | Cam_few | 3 | **70.0 ± 10.0** | 0.0 ± 0.0 | 0.0 ± 0.0 | **70.0 ± 10.0** |" in table
+    assert "|  | 3D_all | 3 | 50.0 ± 0.0 |" in table
+    single = markdown_table([_row("Cam_few", 8, 0.7), _row("Cam_all", 8, 0.6)], ["Car", "Pedestrian", "Cyclist"])
+    assert "| 8 | Cam_few | **70.0** | 0.0 | 0.0 | **70.0** |" in single  # one value per cell: no n column
 
 
 @pytest.mark.slow
@@ -105,17 +140,24 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     assert main(args) == 0
     text = (report / "README.md").read_text()
     ev = json.loads((out / "evals" / "presets" / "eval.json").read_text())
-    assert [r["model"] for r in ev["rows"]] == ["3D_all", "Cam_few", "3D_all", "Cam_few"]
-    for r in ev["rows"]:  # every number of the table is in the report
-        assert f"| {r['model']} | {100 * r['ap']['Car']:.1f}" in text or f"| {r['model']} | **{100 * r['ap']['Car']:.1f}**" in text
-    assert (report / "presets.png").is_file() and "![" in text and "## The paper's findings, checked" in text
-    # the scale of every training as it ran (width 8, one epoch), and its validation mAP
-    cam = json.loads((out / "runs" / "cam_few" / "metrics.json").read_text())["metrics"]["val/mAP"]
-    assert f"| cam_few | Cam_few | rpn | 0.125 | 0.5 | 8 | 1 | 0.003 | one_cycle | 4 | 3 / 3 | {100 * cam:.1f} |" in text
+    assert len(ev["rows"]) == 8  # 2 models x 2 seeds x 2 layer counts, scored in one ragno eval
+    per_seed = json.loads((report / "study.json").read_text())["per_seed"]["presets"]
+    assert sorted((r["run"], r["seed"], r["layers"]) for r in per_seed) == sorted(
+        (run, k, L) for run in ("3d_all", "cam_few") for k in (0, 1) for L in (64, 16))
+    for run, model in (("3d_all", "3D_all"), ("cam_few", "Cam_few")):  # each table cell: mean ± std of the seeds' own rows
+        cars = [r["ap"]["Car"] for r in per_seed if r["run"] == run and r["layers"] == 64]
+        m, sd = sum(cars) / 2, abs(cars[0] - cars[1]) / 2 ** 0.5
+        assert f"| {model} | 2 | {100 * m:.1f} ± {100 * sd:.1f}" in text or f"| {model} | 2 | **{100 * m:.1f} ± {100 * sd:.1f}**" in text
+    assert (report / "presets.png").is_file() and "![" in text and "## The paper's findings, judged over the seeds" in text
+    assert "twice its standard error" in text
+    # the scale of every training as it ran (width 8, one epoch), its seeds and validation mAP over them
+    cam = [json.loads((out / "runs" / "cam_few" / f"seed{k}" / "metrics.json").read_text())["metrics"]["val/mAP"] for k in (0, 1)]
+    assert "| cam_few | Cam_few | rpn | 0.125 | 0.5 | 8 | 1 | 0.003 | one_cycle | 4 | 3 / 3 | 0, 1 | " in text
+    assert f"{100 * sum(cam) / 2:.1f} ± {100 * abs(cam[0] - cam[1]) / 2 ** 0.5:.1f}" in text
     transfer = json.loads((out / "evals" / "transfer" / "eval.json").read_text())
-    assert transfer["data"] == "nuscenes" and transfer["camera_rows"]
+    assert transfer["data"] == "nuscenes" and transfer["camera_rows"] and "Per camera:" in text
     times = json.loads((out / "times.json").read_text())
-    steps = {"synth/transfer data", "train/cam_few", "train/3d_all", "eval/presets", "eval/transfer"}
+    steps = {"synth/transfer data", "eval/presets", "eval/transfer", *(f"train/{r}/seed{k}" for r in ("cam_few", "3d_all") for k in (0, 1))}
     if real is not None and (real / "kitti" / "training").is_dir():
         assert set(times) == steps | {"train/real fit", "eval/real eval", "predict/real predict"}
         listing = real / "kitti" / "ImageSets" / "trainval.txt"
@@ -130,7 +172,8 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     else:
         assert set(times) == steps and "Not run: no KITTI folder" in text
 
-    mtimes = {p: p.stat().st_mtime for p in [*out.glob("runs/*/checkpoints/last.ckpt"), *out.glob("real/fit/checkpoints/last.ckpt")]}
+    mtimes = {p: p.stat().st_mtime for p in [*out.glob("runs/*/seed*/checkpoints/last.ckpt"), *out.glob("real/fit/checkpoints/last.ckpt")]}
+    assert len(mtimes) >= 4
     start = time.perf_counter()
     assert main(args) == 0
     assert time.perf_counter() - start < 30  # nothing redone

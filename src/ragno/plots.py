@@ -21,6 +21,7 @@ def ap_by_layers(
     path: str | Path,
     title: str = "BEV AP (IoU 0.5) against the number of test laser layers",
     xlabel: str = "laser layers at test time",
+    bands: Mapping[str, Mapping[str, Curve]] | None = None,
 ) -> Path:
     """Write the AP-against-layers figure as a PNG, atomically.
 
@@ -28,6 +29,8 @@ def ap_by_layers(
         results: model name -> panel name (a class or "mAP") -> {layers: AP in [0, 1]}.
         panels: panel names in order (e.g. ``["Car", "Pedestrian", "Cyclist", "mAP"]``).
         path: the PNG to write.
+        bands: the same keys -> {layers: half-width} (e.g. the std over seeds): a shaded band of
+            ``results`` ± it around each line.
 
     Returns:
         The path written.
@@ -51,7 +54,12 @@ def ap_by_layers(
             curve = per_model.get(panel, {})
             xs = sorted(curve)
             ys = [100.0 * curve[x] for x in xs]
-            ax.plot(xs, ys, styles[j % len(styles)], label=model, markersize=4, linewidth=1.5)
+            (line,) = ax.plot(xs, ys, styles[j % len(styles)], label=model, markersize=4, linewidth=1.5)
+            half = (bands or {}).get(model, {}).get(panel, {})
+            if half and any(half.get(x, 0.0) > 0 for x in xs):
+                w = [100.0 * half.get(x, 0.0) for x in xs]
+                ax.fill_between(xs, [y - d for y, d in zip(ys, w)], [y + d for y, d in zip(ys, w)], color=line.get_color(),
+                                alpha=0.15, linewidth=0)
         ax.set_title("mean AP" if panel == "mAP" else panel)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("AP (%)")

@@ -1,8 +1,9 @@
 # ragno study: the paper's experiments end to end at one reduced scale, then the report.
-#   ragno study                          (everything: datasets, 14 trainings, the evaluations, the real-KITTI fit, report)
+#   ragno study                          (everything: datasets, 12 runs x 3 seeds, the evaluations, the real-KITTI fit, report)
+#   ragno study study.seeds=[0]          (one seed of every run)
 #   ragno study out=outputs/study report=docs/results   (the defaults)
 #   ragno study study=tiny out=/tmp/s    (a seconds-long run of the same machinery, for tests)
-# Resumable: every finished training (runs/<name>/metrics.json) and evaluation (evals/<name>/eval.json,
+# Resumable: every finished training (runs/<name>/seed<k>/metrics.json) and evaluation (evals/<name>/eval.json,
 # newer than its checkpoints) is kept and skipped by a rerun; a killed training continues from its
 # last checkpoint. Each step runs as its own `ragno` process; its output goes to a log beside it.
 defaults:

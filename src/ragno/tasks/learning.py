@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
-from ragno.tasks.study import Step, _hydra_list, _list, _mtime, run_steps
+from ragno.tasks.study import Step, _hydra_list, _list, _mtime, mean_std, run_steps
 from ragno.tasks.train import write_json
 
 
@@ -182,14 +182,6 @@ def run(cfg: DictConfig) -> Path:
 
 # ---------------------------------------------------------------------------------------------
 # The report
-
-
-def mean_std(values: Sequence[float]) -> tuple[float, float, int]:
-    """(mean, sample standard deviation (0 for one value), n) of the finite values."""
-    v = [float(x) for x in values if x is not None and x == x]
-    if not v:
-        return math.nan, math.nan, 0
-    return statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else 0.0), len(v)
 
 
 def fmt(values: Sequence[float], scale: float = 100.0) -> str:

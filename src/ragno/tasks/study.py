@@ -4,15 +4,17 @@ Steps (``conf/study/<name>.yaml`` defines the runs and evaluations):
 
 1. the nuScenes-format transfer set (``ragno data synth format=nuscenes``); the KITTI-format
    train / val set is the ``data=synthetic`` cache under ``<out>/data``, made by the first training;
-2. one ``ragno train`` per run into ``<out>/runs/<name>`` (``ckpt_path=last``: a killed run goes on
-   from its last checkpoint); done when its ``metrics.json`` exists;
+2. one ``ragno train`` per run and seed (``study.seeds``, e.g. ``[0, 1, 2]``) into
+   ``<out>/runs/<name>/seed<k>`` (``ckpt_path=last``: a killed run goes on from its last checkpoint);
+   done when its ``metrics.json`` exists;
 3. one ``ragno eval`` per group of evaluations with the same data and options (``presets+merge+...``:
-   each model scored once) into ``<out>/evals/<group>``; done when its ``eval.json`` is newer than
-   every checkpoint it compares;
+   each model of each seed scored once) into ``<out>/evals/<group>``; done when its ``eval.json`` is
+   newer than every checkpoint it compares;
 4. the real-KITTI fit (``study.real``, when its folder exists): one training on those frames alone,
    its evaluation on the same frames and ``ragno predict viz=true`` pictures of them, under ``<out>/real``;
-5. the report: ``<report>/README.md`` with every evaluation's table, its figure beside it, the
-   commands, versions, seeds, run times, and the paper's findings checked against the numbers.
+5. the report: ``<report>/README.md`` with every evaluation's table (mean ± std over the seeds, n), its
+   figure beside it (the mean, a band of ± one std), the commands, versions, seeds, run times, and the
+   paper's findings judged over the seeds (``FINDING_RULE``); ``study.json`` keeps every seed's numbers.
 
 Each step is its own ``python -m ragno.cli`` process (a clean Hydra state, a log file beside its
 output); a rerun skips what is done (``force=true`` redoes everything).
@@ -29,7 +31,6 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf
@@ -70,9 +71,28 @@ def _mtime(p: Path) -> float:
     return p.stat().st_mtime if p.exists() else math.inf
 
 
-def _last_ckpt(out: Path, run: str) -> Path:
-    """The checkpoint of study run ``run`` that the evaluations score."""
-    return out / "runs" / run / "checkpoints" / "last.ckpt"
+def seeds_of(cfg: DictConfig) -> list[int]:
+    """``study.seeds``: the seeds every run is trained with (default ``[0]``).
+
+    Raises:
+        DataError: an empty list, or a value that is not an integer.
+    """
+    seeds = OmegaConf.to_container(cfg.study.get("seeds", [0]), resolve=True) if cfg.study.get("seeds") is not None else [0]
+    if not isinstance(seeds, list) or not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
+        raise DataError(f"study.seeds must be a non-empty list of integers, e.g. [0,1,2], got {seeds}")
+    if len(set(seeds)) != len(seeds):
+        raise DataError(f"study.seeds lists a seed twice: {seeds}")
+    return [int(v) for v in seeds]
+
+
+def run_dir(out: Path, run: str, seed: int) -> Path:
+    """The directory of study run ``run`` trained with ``seed``."""
+    return out / "runs" / run / f"seed{seed}"
+
+
+def _last_ckpt(out: Path, run: str, seed: int) -> Path:
+    """The checkpoint of study run ``run`` (seed ``seed``) that the evaluations score."""
+    return run_dir(out, run, seed) / "checkpoints" / "last.ckpt"
 
 
 def plan(cfg: DictConfig) -> list[Step]:
@@ -100,17 +120,19 @@ def plan(cfg: DictConfig) -> list[Step]:
         ))
 
     runs = OmegaConf.to_container(s.runs, resolve=True)
-    for name, overrides in runs.items():
-        d = out / "runs" / name
-        steps.append(Step(
-            name, "train",
-            ["train", *data, *_list(s.train), *map(str, overrides), f"hydra.run.dir={d}", "ckpt_path=last",
-             "trainer.enable_progress_bar=false"],
-            d, (lambda d=d: (d / "metrics.json").is_file()),
-        ))
+    seeds = seeds_of(cfg)
+    for seed in seeds:  # every run of one seed before the next seed: a study stopped early has whole seeds
+        for name, overrides in runs.items():
+            d = run_dir(out, name, seed)
+            steps.append(Step(
+                f"{name}/seed{seed}", "train",
+                ["train", *data, *_list(s.train), *map(str, overrides), f"seed={seed}", f"hydra.run.dir={d}", "ckpt_path=last",
+                 "trainer.enable_progress_bar=false"],
+                d, (lambda d=d: (d / "metrics.json").is_file()),
+            ))
 
     for name, (ev_runs, ev) in eval_groups(cfg).items():
-        ckpts = [_last_ckpt(out, r) for r in ev_runs]
+        ckpts = [_last_ckpt(out, r, k) for r in ev_runs for k in seeds]
         d = out / "evals" / name
         if ev.get("transfer"):
             where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
@@ -125,6 +147,7 @@ def plan(cfg: DictConfig) -> list[Step]:
     for st in steps:
         st.log = st.out.parent / f"{st.out.name}.log" if st.kind != "synth" else out / "data" / "nuscenes.log"
     return steps
+
 
 
 def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
@@ -149,9 +172,10 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
 
 
 def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Path, DictConfig]) -> dict | None:
-    """Evaluation ``name``'s part of its group's eval.json: its runs' rows (and camera rows), the models
-    named as a ``ragno eval`` of those runs alone names them; None before the group has run.
-    ``configs`` caches each checkpoint's training config across the evaluations of one report."""
+    """Evaluation ``name``'s part of its group's eval.json: its runs' rows (and camera rows) of every seed,
+    each with ``run``, ``seed`` and ``model`` (the name a ``ragno eval`` of those runs alone gives them, the
+    same for every seed); None before the group has run. ``configs`` caches each checkpoint's training
+    config across the evaluations of one report."""
     import torch
 
     from ragno.inference import TrainedModel, checkpoint_config, model_names
@@ -162,22 +186,56 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Pat
         return None
     ev = json.loads(f.read_text())
     out = Path(str(cfg.out)).expanduser().resolve()
-    ckpts = [_last_ckpt(out, r) for r in cfg.study.evals[name].runs]
+    seeds = seeds_of(cfg)
+    runs = list(cfg.study.evals[name].runs)
     models = []
-    for p in ckpts:  # their configs only: names come from the choices, no network is built
+    for r in runs:  # the first seed's configs only: names come from the choices, no network is built
+        p = _last_ckpt(out, r, seeds[0])
         if p not in configs:
             configs[p] = checkpoint_config(torch.load(p, map_location="cpu", weights_only=False), p)
         conf = configs[p]
         models.append(TrainedModel(module=None, cfg=conf, path=p, name=str(conf.get("preset", p.stem))))
-    names = dict(zip((str(p.resolve()) for p in ckpts), model_names(models)))
+    # Names from the runs' own overrides, not the seed (model_names would also tell seeds apart).
+    names = dict(zip(runs, model_names(models)))
+    which = {str(_last_ckpt(out, r, k).resolve()): (r, k) for r in runs for k in seeds}
 
     def cut(rows: Sequence[dict]) -> list[dict]:
-        keep = [dict(r) for r in rows if str(Path(r["checkpoint"]).resolve()) in names]
-        for r in keep:
-            r["model"] = names[str(Path(r["checkpoint"]).resolve())]
+        keep = []
+        for row in rows:
+            key = which.get(str(Path(row["checkpoint"]).resolve()))
+            if key is not None:
+                keep.append({**row, "run": key[0], "seed": key[1], "model": names[key[0]]})
         return keep
 
-    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", []))}
+    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", [])), "seeds": seeds}
+
+
+def aggregate(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> list[dict]:
+    """The rows of every seed as one row per (model, ``by``) in first-seen order: ``ap`` / ``mAP`` become
+    lists over the seeds (in seed order), ``seeds`` the seeds they come from."""
+    out: dict[tuple, dict] = {}
+    for r in sorted(rows, key=lambda r: r.get("seed", 0)):
+        key = (r["model"], r[by])
+        a = out.setdefault(key, {"model": r["model"], by: r[by], "run": r.get("run"), "ap": {c: [] for c in classes}, "mAP": [],
+                                 "seeds": []})
+        for c in classes:
+            a["ap"][c].append(r["ap"][c])
+        a["mAP"].append(r["mAP"])
+        a["seeds"].append(r.get("seed", 0))
+    order = {}
+    for r in rows:
+        order.setdefault((r["model"], r[by]), len(order))
+    return sorted(out.values(), key=lambda a: order[(a["model"], a[by])])
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float, int]:
+    """(mean, sample standard deviation (0 for one value), n) of the finite values; (nan, nan, 0) for none."""
+    v = [float(x) for x in values if x is not None and x == x]
+    if not v:
+        return math.nan, math.nan, 0
+    m = sum(v) / len(v)
+    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
+    return m, sd, len(v)
 
 
 def real_root(cfg: DictConfig) -> Path | None:
@@ -298,9 +356,24 @@ def _pct(v: float | None) -> str:
     return "-" if v is None or v != v else f"{100 * v:.1f}"
 
 
+def _values(v: Any) -> list[float]:
+    return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
+def _cell(v: Any) -> str:
+    """A table cell in %: one value as it is, several (seeds) as mean ± std."""
+    m, sd, n = mean_std(_values(v))
+    if n == 0:
+        return "-"
+    return f"{100 * m:.1f}" if n == 1 else f"{100 * m:.1f} ± {100 * sd:.1f}"
+
+
 def markdown_table(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> str:
-    """The eval rows as a markdown table, one block per layer count (or camera), best values in bold."""
-    head = ["layers" if by == "layers" else "camera", "model", *classes, "mAP"]
+    """Eval rows as a markdown table, one block per layer count (or camera), the best (mean) of a column in
+    bold where the models differ. A row's values are numbers, or lists over seeds (``aggregate``): then
+    each cell is mean ± std and a column ``n`` gives the number of seeds."""
+    multi = any(isinstance(r["mAP"], (list, tuple)) for r in rows)
+    head = ["layers" if by == "layers" else "camera", "model", *(["n"] if multi else []), *classes, "mAP"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     keys: list[Any] = []
     for r in rows:
@@ -309,107 +382,165 @@ def markdown_table(rows: Sequence[dict], classes: Sequence[str], by: str = "laye
     for k in keys:
         block = [r for r in rows if r[by] == k]
         cols = [[r["ap"][c] for r in block] for c in classes] + [[r["mAP"] for r in block]]
-        best = [max((v for v in col if v == v), default=None) for col in cols]
-        # Bold the best of a column only where the models differ.
-        differ = [len({round(v, 6) for v in col if v == v}) > 1 for col in cols]
+        means = [[mean_std(_values(v))[0] for v in col] for col in cols]
+        best = [max((v for v in col if v == v), default=None) for col in means]
+        differ = [len({round(v, 6) for v in col if v == v}) > 1 for col in means]
         for i, r in enumerate(block):
             cells = [("all" if k is None else str(k)) if i == 0 else "", r["model"]]
+            if multi:
+                cells.append(str(len(_values(r["mAP"]))))
             for j, col in enumerate(cols):
-                text = _pct(col[i])
-                cells.append(f"**{text}**" if differ[j] and col[i] == best[j] else text)
+                text = _cell(col[i])
+                cells.append(f"**{text}**" if differ[j] and means[j][i] == best[j] else text)
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def _ap(rows: Sequence[dict], model_prefix: str, layers: int | None, key: str = "mAP") -> float | None:
-    for r in rows:
-        if r["model"].split(" ")[0] == model_prefix and r["layers"] == layers:
-            return r["mAP"] if key == "mAP" else r["ap"].get(key)
-    return None
+FINDING_RULE = (
+    "Each finding is judged over the seeds by a paired difference (both sides trained with the same seed; its sign "
+    "such that a positive difference is what the paper claims): it **holds** when the mean difference exceeds twice "
+    "its standard error (std / sqrt(n)), **does not hold** when it is below minus twice the standard error (the "
+    "reverse holds), and is **inconclusive** otherwise. With one seed there is no standard error: inconclusive."
+)
 
 
-def findings(evals: dict[str, dict]) -> list[str]:
-    """The paper's findings, each checked against this study's numbers (holds / does not hold)."""
-    out: list[str] = []
+def judge(diffs: Sequence[float]) -> dict[str, Any]:
+    """``FINDING_RULE`` on paired differences: {"mean", "std", "n", "verdict"}."""
+    m, sd, n = mean_std(diffs)
+    if n < 2:
+        verdict = "inconclusive"
+    else:
+        se = sd / math.sqrt(n)
+        verdict = "holds" if m > 2 * se else "does not hold" if m < -2 * se else "inconclusive"
+    return {"mean": m, "std": sd, "n": n, "verdict": verdict}
 
-    def verdict(ok: bool | None) -> str:
-        return "not measured" if ok is None else ("holds" if ok else "does not hold")
 
+def _by_seed(rows: Sequence[dict], model_prefix: str, layers: int | None, key: str = "mAP") -> dict[int, float]:
+    """seed -> AP (``key``: "mAP" or a class) of the model whose name starts with ``model_prefix`` at ``layers``."""
+    return {r.get("seed", 0): (r["mAP"] if key == "mAP" else r["ap"][key])
+            for r in rows if r["model"].split(" ")[0] == model_prefix and r["layers"] == layers}
+
+
+def _paired(a: dict[int, float], b: dict[int, float]) -> list[float]:
+    """a - b for the seeds both have."""
+    return [a[k] - b[k] for k in sorted(a) if k in b and a[k] == a[k] and b[k] == b[k]]
+
+
+def _low_layers(rows: Sequence[dict]) -> list[int]:
+    """The reduced layer counts the findings are judged at: 16 and 8 where evaluated (else the fewest)."""
+    counts = sorted({r["layers"] for r in rows if r["layers"] is not None})
+    low = [L for L in (16, 8) if L in counts]
+    return low or counts[:1]
+
+
+def _fmt_effect(j: dict[str, Any]) -> str:
+    if j["n"] == 0:
+        return "not measured"
+    spread = f" ± {100 * j['std']:.1f}" if j["n"] > 1 else ""
+    return f"{100 * j['mean']:+.1f}{spread} (n = {j['n']}, {j['verdict']})"
+
+
+def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
+    """The paper's findings judged over the seeds (``FINDING_RULE``), from the per-seed rows of ``eval_of``.
+
+    Returns one entry per finding and layer count: {"finding", "layers", "text", "verdict", "effects"}; effects
+    are the judged differences (``judge``), per family where the finding is per family, in AP points / 100.
+    """
+    out: list[dict[str, Any]] = []
     pres = evals.get("presets")
     if pres:
         rows = pres["rows"]
-        low = min((r["layers"] for r in rows if r["layers"] is not None), default=None)
-        pairs = []
-        for base in ("PP", "3D", "Cam3D", "Cam"):
-            a, f = _ap(rows, f"{base}_all", low), _ap(rows, f"{base}_few", low)
-            if a is not None and f is not None:
-                pairs.append((base, a, f))
-        ok = None if not pairs else all(f > a for _, a, f in pairs)
-        detail = ", ".join(f"{b}: {_pct(f)} vs {_pct(a)}" for b, a, f in pairs)
-        out.append(f"_few beats _all at {low} test layers (mAP, few vs all): {verdict(ok)} ({detail})")
         top = max((r["layers"] for r in rows if r["layers"] is not None), default=None)
-        drops = {}
-        for r in rows:
-            if r["layers"] == low:
-                hi = _ap(rows, r["model"].split(" ")[0], top)
-                if hi is not None and hi == hi and r["mAP"] == r["mAP"]:
-                    drops[r["model"]] = hi - r["mAP"]
-        if drops:
-            image = {m: d for m, d in drops.items() if m.startswith("Cam")}
-            other = {m: d for m, d in drops.items() if not m.startswith("Cam")}
-            ok = None if not image or not other else sum(image.values()) / len(image) < sum(other.values()) / len(other)
-            detail = ", ".join(f"{m} {100 * d:+.1f}" for m, d in sorted(drops.items(), key=lambda x: x[1]))
-            out.append(f"the image-based models (Cam, Cam3D) lose the least mAP from {top} to {low} layers: {verdict(ok)} "
-                       f"(mean loss image {100 * sum(image.values()) / max(len(image), 1):.1f} vs others "
-                       f"{100 * sum(other.values()) / max(len(other), 1):.1f} points; per model: {detail})")
+        for low in _low_layers(rows):
+            effects = {}
+            for base in ("PP", "3D", "Cam3D", "Cam"):
+                d = _paired(_by_seed(rows, f"{base}_few", low), _by_seed(rows, f"{base}_all", low))
+                if d:
+                    effects[base] = judge(d)
+            if effects:
+                held = sum(e["verdict"] == "holds" for e in effects.values())
+                failed = sum(e["verdict"] == "does not hold" for e in effects.values())
+                verdict = "holds" if held == len(effects) else "does not hold" if failed == len(effects) else (
+                    f"holds for {held} of {len(effects)} families, does not hold for {failed}")
+                detail = "; ".join(f"{b} {_fmt_effect(e)}" for b, e in effects.items())
+                out.append({"finding": "few_beats_all", "layers": low, "verdict": verdict, "effects": effects,
+                            "text": f"_few beats _all at {low} test layers (mAP of _few minus _all, points): {verdict} ({detail})"})
+            models = sorted({r["model"].split(" ")[0] for r in rows})
+            image = [m for m in models if m.startswith("Cam")]
+            other = [m for m in models if not m.startswith("Cam")]
+            if image and other and top is not None and top != low:
+                seeds = sorted({r.get("seed", 0) for r in rows})
+
+                def drop(m: str, k: int) -> float:
+                    return _by_seed(rows, m, top).get(k, math.nan) - _by_seed(rows, m, low).get(k, math.nan)
+
+                d = [sum(drop(m, k) for m in other) / len(other) - sum(drop(m, k) for m in image) / len(image) for k in seeds]
+                j = judge([v for v in d if v == v])
+                out.append({"finding": "image_loses_least", "layers": low, "verdict": j["verdict"], "effects": {"all": j},
+                            "text": f"the image-based models (Cam, Cam3D) lose the least mAP from {top} to {low} layers (the "
+                                    f"others' mean loss minus theirs, points): {_fmt_effect(j)}"})
     merge = evals.get("merge")
     if merge:
         rows = merge["rows"]
-        soft = [r for r in rows if "merge=softmax" in r["model"]]
-        mx = [r for r in rows if "merge=max" in r["model"]]
         small = [c for c in merge["classes"] if c != "Car"]
-        if soft and mx:
-            s_mean = sum(r["ap"][c] for r in soft for c in small) / (len(soft) * len(small))
-            m_mean = sum(r["ap"][c] for r in mx for c in small) / (len(mx) * len(small))
-            out.append(f"softmax beats max on the small classes ({', '.join(small)}; mean AP over all test layers): "
-                       f"{verdict(s_mean > m_mean)} ({_pct(s_mean)} vs {_pct(m_mean)})")
+        layers = sorted({r["layers"] for r in rows if r["layers"] is not None})
+
+        def small_mean(tag: str) -> dict[int, float]:
+            vals: dict[int, list[float]] = {}
+            for r in rows:
+                if f"merge={tag}" in r["model"] and r["layers"] in layers:
+                    vals.setdefault(r.get("seed", 0), []).extend(r["ap"][c] for c in small)
+            return {k: sum(v) / len(v) for k, v in vals.items() if v}
+
+        d = _paired(small_mean("softmax"), small_mean("max"))
+        if d:
+            j = judge(d)
+            out.append({"finding": "softmax_beats_max", "layers": None, "verdict": j["verdict"], "effects": {"all": j},
+                        "text": f"softmax beats max on the small classes ({', '.join(small)}; mean AP over the test layers, softmax "
+                                f"minus max, points): {_fmt_effect(j)}"})
     trim = evals.get("trim")
     if trim:
         rows = trim["rows"]
-        low = min((r["layers"] for r in rows if r["layers"] is not None), default=None)
-        lay = [r["mAP"] for r in rows if r["layers"] == low and "trim=layers" in r["model"]]
-        uni = [r["mAP"] for r in rows if r["layers"] == low and "trim=uniform" in r["model"]]
-        if lay and uni:
-            out.append(f"layer trimming beats uniform trimming at {low} test layers (mAP): {verdict(lay[0] > uni[0])} "
-                       f"({_pct(lay[0])} vs {_pct(uni[0])})")
+        for low in _low_layers(rows):
+            lay = {r.get("seed", 0): r["mAP"] for r in rows if r["layers"] == low and "trim=layers" in r["model"]}
+            uni = {r.get("seed", 0): r["mAP"] for r in rows if r["layers"] == low and "trim=uniform" in r["model"]}
+            d = _paired(lay, uni)
+            if d:
+                j = judge(d)
+                out.append({"finding": "layers_beats_uniform", "layers": low, "verdict": j["verdict"], "effects": {"all": j},
+                            "text": f"layer trimming beats uniform trimming at {low} test layers (mAP, layers minus uniform, "
+                                    f"points): {_fmt_effect(j)}"})
     return out
 
 
 def runs_table(steps: Sequence[Step], times: dict[str, Any]) -> list[str]:
-    """The report's table of the trainings as they ran: each run's scale read from its resolved config
-    (``.hydra/config.yaml``), its last validation mAP (``metrics.json``) and minutes."""
+    """The report's table of the trainings as they ran, one row per run over its seeds: the scale read from
+    its resolved config (``.hydra/config.yaml``), its seeds, final validation mAP (``metrics.json``: mean ±
+    std over the seeds) and minutes per training (mean)."""
     lines = ["| run | preset | network | input cell (m) | output cell (m) | width | epochs | max lr | schedule | batch "
-             "| train / val frames | val mAP (%) | minutes |", "|" + "---|" * 13]
+             "| train / val frames | seeds | val mAP (%) | minutes |", "|" + "---|" * 14]
+    groups: dict[str, list[Step]] = {}
     for st in steps:
-        f = st.out / ".hydra" / "config.yaml"
-        if st.kind != "train" or not f.is_file():
-            continue
-        c = OmegaConf.load(f)
-        m = st.out / "metrics.json"
-        mAP = json.loads(m.read_text())["metrics"].get("val/mAP") if m.is_file() else None
+        if st.kind == "train" and (st.out / ".hydra" / "config.yaml").is_file():
+            groups.setdefault(st.name.split("/seed")[0], []).append(st)
+    for run, sts in groups.items():
+        c = OmegaConf.load(sts[0].out / ".hydra" / "config.yaml")
+        maps = [json.loads((st.out / "metrics.json").read_text())["metrics"].get("val/mAP")
+                for st in sts if (st.out / "metrics.json").is_file()]
         o = c.optim
         schedule = str(o.get("schedule") or ("one_cycle" if o.get("one_cycle") else "constant"))
         if schedule == "step":
             schedule = f"x{o.gamma} / {o.step_epochs} ep"
-        t = times.get(f"train/{st.name}")
-        minutes = f"{t['seconds'] / 60:.1f}" if t else "-"
+        secs = [times[f"train/{st.name}"]["seconds"] for st in sts if f"train/{st.name}" in times]
+        minutes = f"{sum(secs) / len(secs) / 60:.1f}" if secs else "-"
+        seeds = ", ".join(st.name.split("/seed")[1] for st in sts if "/seed" in st.name) or str(c.get("seed", "-"))
         frames = c.data.get("frames")
         split = (f"{round(frames * (1 - c.data.val_fraction))} / {round(frames * c.data.val_fraction)}"
                  if frames is not None and c.data.get("val_fraction") is not None else str(c.data.get("splits", {}).get("train", "?")))
         lines.append(
-            f"| {st.name} | {c.preset} | {c.arch.name} | {c.voxel.cell:g} | {c.voxel.cell * c.voxel.out_stride:g} | "
+            f"| {run} | {c.preset} | {c.arch.name} | {c.voxel.cell:g} | {c.voxel.cell * c.voxel.out_stride:g} | "
             f"{c.net.get('width', '-')} | {c.trainer.max_epochs} | {o.lr:g} | {schedule} | {c.data.loader.batch_size} | "
-            f"{split} | {_pct(mAP)} | {minutes} |"
+            f"{split} | {seeds} | {_cell(maps) if maps else '-'} | {minutes} |"
         )
     return lines
 
@@ -461,6 +592,22 @@ def _versions() -> dict[str, str]:
             f"{__import__('os').cpu_count()} CPU(s)"}
 
 
+def figure_with_bands(rows: Sequence[dict], classes: Sequence[str]) -> tuple[dict, dict]:
+    """(model -> panel -> {layers: mean AP}, the same with the std over seeds) of ``aggregate``d rows."""
+    means: dict[str, dict[str, dict[int, float]]] = {}
+    stds: dict[str, dict[str, dict[int, float]]] = {}
+    for r in rows:
+        if r["layers"] is None:
+            continue
+        m = means.setdefault(r["model"], {p: {} for p in (*classes, "mAP")})
+        sd = stds.setdefault(r["model"], {p: {} for p in (*classes, "mAP")})
+        for panel, vals in [*((c, r["ap"][c]) for c in classes), ("mAP", r["mAP"])]:
+            mu, dev, n = mean_std(_values(vals))
+            if n:
+                m[panel][r["layers"]], sd[panel][r["layers"]] = mu, dev
+    return means, stds
+
+
 def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], report: Path) -> Path:
     """``report/README.md`` and one figure per evaluation (copied from its run directory)."""
     report.mkdir(parents=True, exist_ok=True)
@@ -474,33 +621,40 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         f"- training overrides of every run: `{' '.join(_list(s.train))}`",
         f"- KITTI-format data (train and val): `{' '.join(_list(s.data))}`",
         f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}",
+        f"- seeds: {seeds_of(cfg)} (every run trained once with each; every table cell is mean ± std over them, n seeds; "
+        "every figure draws the mean with a band of ± one std)",
         f"- versions: {_versions()}", "",
         "The trainings as they ran (read from each run's resolved config; PointPillars follows its own recipe at the "
         "same scale, `conf/arch/scale/pointpillars_cpu.yaml`):", "",
         *runs_table(steps, times), "",
     ]
     from ragno.plots import ap_by_layers
-    from ragno.tasks.evaluate import figure_data
 
     configs: dict[Path, DictConfig] = {}
+    per_seed: dict[str, Any] = {}
     for name in s.evals:
         ev = eval_of(cfg, steps, str(name), configs)
         if ev is None:
             continue
         evals[str(name)] = ev
+        per_seed[str(name)] = [{k: r[k] for k in ("model", "run", "seed", "layers", "trim", "ap", "mAP", "num_gt", "frames") if k in r}
+                               for r in ev["rows"]]
         title = s.evals[name].get("title", name)
-        parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`:", ""]
-        parts += [markdown_table(ev["rows"], ev["classes"]), ""]
+        rows = aggregate(ev["rows"], ev["classes"])
+        parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`, mean ± std over "
+                  f"the seeds {ev['seeds']}:", ""]
+        parts += [markdown_table(rows, ev["classes"]), ""]
         if ev.get("camera_rows"):
-            parts += ["Per camera:", "", markdown_table(ev["camera_rows"], ev["classes"], by="camera"), ""]
-        fig = figure_data([SimpleNamespace(**r) for r in ev["rows"]], ev["classes"])
+            cams = aggregate(ev["camera_rows"], ev["classes"], by="camera")
+            parts += ["Per camera:", "", markdown_table(cams, ev["classes"], by="camera"), ""]
+        fig, bands = figure_with_bands(rows, ev["classes"])
         if fig:
-            ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}")
+            ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}", bands=bands)
             parts += [f"![{title}]({name}.png)", ""]
     parts += real_section(cfg, steps)
-    parts += ["## The paper's findings, checked", "",
-              "Each line compares this study's numbers the way the paper states the finding (strictly: a tie does not hold).", ""]
-    parts += [f"- {line}" for line in findings(evals)] or ["- (no evaluation yet)"]
+    found = findings(evals)
+    parts += ["## The paper's findings, judged over the seeds", "", FINDING_RULE, ""]
+    parts += [f"- {f['text']}" for f in found] or ["- (no evaluation yet)"]
     discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None
     if discussion is not None and discussion.is_file():
         parts += ["", "## Discussion", "", discussion.read_text().strip(), ""]
@@ -516,6 +670,6 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     parts += ["", f"Total: {total / 60:.1f} min.", ""]
     path = report / "README.md"
     write_text_atomic(path, "\n".join(parts))
-    write_json(report / "study.json", {"study": OmegaConf.to_container(s, resolve=True), "times": times,
-                                       "findings": findings(evals), "versions": _versions()})
+    write_json(report / "study.json", {"study": OmegaConf.to_container(s, resolve=True), "seeds": seeds_of(cfg), "times": times,
+                                       "rule": FINDING_RULE, "findings": found, "per_seed": per_seed, "versions": _versions()})
     return path

@@ -10,7 +10,7 @@ name: paper
 kitti: ???       # KITTI root (training/, ImageSets/train.txt and val.txt)
 nuscenes: ???    # nuScenes root (v1.0-mini/, samples/)
 data: [data=kitti, "data.root=${study.kitti}"]
-train: [scale=paper, seed=0]   # 0.0625 m cells, width 64, 100 epochs (conf/scale/paper.yaml)
+train: [scale=paper]   # 0.0625 m cells, width 64, 100 epochs (conf/scale/paper.yaml); seeds as paper_cpu's
 transfer: {root: "${study.nuscenes}", data: []}
 real: null                     # the study trains on real KITTI already
 discussion: null

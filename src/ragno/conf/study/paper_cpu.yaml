@@ -1,10 +1,12 @@
 # The study of docs/results at one reduced CPU scale, the same for every model: the default
-# `ragno train` scale (scale=cpu: 0.125 m input cells, width 16, 8 epochs, one-cycle max lr 3e-3)
-# on 250 synthetic hdl64 KITTI-format frames (200 train / 50 val), seed 0.
+# `ragno train` scale (scale=cpu: 0.125 m input cells, width 16, 8 epochs, one-cycle max lr 3e-3, the recipe
+# of docs/results/learning.md) on 250 synthetic hdl64 KITTI-format frames (200 train / 50 val), every run
+# trained with seeds 0, 1 and 2 (study.seeds) and every finding judged over them.
 name: paper_cpu
 # Overrides of every training run (and the data of every KITTI-format evaluation).
 data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
-train: [scale=cpu, seed=0]
+train: [scale=cpu]
+seeds: [0, 1, 2]           # each run once per seed (seed=K is added to its command); any list: study.seeds=[0]
 # The nuScenes-format set (evaluation only): `ragno data synth format=nuscenes`, hdl32 + six cameras.
 transfer: {frames: 20, sensor: hdl32, seed: 1, val_fraction: 0.0, frames_per_scene: 10}
 runs:                      # name -> the overrides that make it
@@ -19,9 +21,7 @@ runs:                      # name -> the overrides that make it
   cam_few_merge_max: [model=cam_few, merge=max]
   cam_few_trim_uniform: [model=cam_few, trim=uniform]
   cam_few_fusion_late: [model=cam_few, fusion=late]
-  cam_few_seed1: [model=cam_few, seed=1]   # the spread between seeds: how far apart one seed's
-  cam_few_seed2: [model=cam_few, seed=2]   # comparisons must be to mean anything
-  3d_all_nocrop: [model=3d_all, augment.stages.0.enabled=false]   # full frames instead of the paper's label crop
+  3d_all_crop: [model=3d_all, label_crop=true]   # the paper's 256 x 256 label crops instead of whole frames (scale=cpu's)
 evals:                     # name -> runs compared in one table and figure, and eval overrides
   presets:
     title: "All eight presets by number of test layers (the paper's Table and Figure)"
@@ -39,13 +39,9 @@ evals:                     # name -> runs compared in one table and figure, and 
     title: "Fusion: none (Cam_few) vs concat (Cam3D_few) vs late, same settings"
     runs: [cam_few, cam3d_few, cam_few_fusion_late]
     overrides: [eval.layers=auto]
-  seeds:
-    title: "Seed-to-seed spread: Cam_few trained with seeds 0, 1 and 2 (same data)"
-    runs: [cam_few, cam_few_seed1, cam_few_seed2]
-    overrides: ["eval.layers=[64,8]"]
   crop:
-    title: "Training on the paper's 256 x 256 label crops vs on full frames (3D_all, flip and jitter kept)"
-    runs: [3d_all, 3d_all_nocrop]
+    title: "Training on whole frames (scale=cpu) vs on the paper's 256 x 256 label crops (3D_all, flip and jitter kept)"
+    runs: [3d_all, 3d_all_crop]
     overrides: ["eval.layers=[64,8]"]
   transfer:
     title: "Transfer: KITTI-format-trained models on the nuScenes-format set (top 40, unaltered clouds)"

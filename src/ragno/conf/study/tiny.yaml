@@ -1,9 +1,10 @@
 # A seconds-long study with the same steps as paper_cpu (tests and trying the machinery):
-# 6 small frames, width 8, one epoch, two models.
+# 6 small frames, width 8, one epoch, two models, two seeds.
 name: tiny
 data: [data=synthetic, data.frames=6, data.val_fraction=0.5, data.workers=1, data.sim.image_width=310,
        data.sim.image_height=94, data.sim.azimuth_res_deg=0.5, data.loader.num_workers=0]
-train: [scale=cpu, seed=0, net.width=8, trainer.max_epochs=1, trainer.enable_model_summary=false]
+train: [scale=cpu, net.width=8, trainer.max_epochs=1, trainer.enable_model_summary=false]
+seeds: [0, 1]
 transfer: {frames: 2, sensor: hdl32, seed: 1, val_fraction: 0.0, frames_per_scene: 2,
            sim: {surround_width: 320, surround_height: 180, azimuth_res_deg: 0.5},
            data: [data.loader.num_workers=0]}
