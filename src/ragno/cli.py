@@ -44,6 +44,8 @@ COMMANDS: tuple[Command, ...] = (
             "the paper's experiments end to end (datasets, trainings, evaluations, report); resumable"),
     Command(("data", "inspect"), "inspect", "ragno.tasks.data_inspect:run",
             "per-frame points, layers, voxels and objects of a split; PNG pictures with out=DIR"),
+    Command(("data", "reduce"), "reduce", "ragno.tasks.data_reduce:run",
+            "one KITTI-layout copy of a split per number of laser layers (for other detectors' own tools)"),
     Command(("data", "synth"), "synth", "ragno.tasks.data_synth:run",
             "simulated LiDAR + camera street scenes written as a KITTI or nuScenes dataset (resumable)"),
     Command(("bench", "preprocess"), "bench_preprocess", "ragno.bench.preprocess:run_from_config",

@@ -1,0 +1,204 @@
+"""``ragno data reduce``: one KITTI-layout copy of a split per number of laser layers, for any detector.
+
+For each count L of ``layers`` it writes ``out/layers_L/``: ``training/velodyne/<id>.bin`` of every frame of
+the split with only the points of the L evenly spaced layers that ``ragno eval eval.layers=[L]`` keeps
+(``ragno.data.trim.keep_even_layers`` of the layers the reader recovers: the same points for every frame
+and every tool), in the original point order and float32 x 4 format, so that OpenPCDet's and
+mmdetection3d's own data tools read them unchanged. ``trim=uniform`` keeps instead
+``round(P x L / num_layers)`` of the P points, chosen with a generator seeded from the frame id (the
+share ``eval.trim=uniform`` keeps; ragno eval draws it after the field-of-view filter, this over the whole
+scan). ``image_2``, ``image_3``, ``calib``, ``label_2`` and ``ImageSets`` are symbolic links to the source
+folders (``copy=true``: copies of the split's files).
+
+Each copy has ``ragno_reduce.json``: the source, the options and, per frame, the kept layers, how the
+layers were recovered (scan order or elevation), the points read, kept and the non-finite rows dropped.
+Files are written under a temporary name and renamed; a rerun skips the frames already written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from ragno.console import wide_console
+from ragno.data.build import build_reader
+from ragno.data.errors import DataError
+from ragno.data.io import write_text_atomic
+from ragno.data.kitti import KittiReader
+from ragno.data.layers import layers_from_order, recover_layers, rows_are_plausible
+from ragno.data.trim import frame_seed, keep_even_layers
+
+MANIFEST = "ragno_reduce.json"
+LINKED = ("image_2", "image_3", "calib", "label_2")
+
+
+def layer_counts(value: Any, num_layers: int) -> list[int]:
+    """``layers``: a list of layer counts, each in [1, num_layers].
+
+    Raises:
+        DataError: not a non-empty list of integers in range (naming ``layers``).
+    """
+    counts = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+    if isinstance(counts, int) and not isinstance(counts, bool):
+        counts = [counts]
+    if not isinstance(counts, list) or not counts or any(isinstance(v, bool) or not isinstance(v, int) for v in counts):
+        raise DataError(f"layers={value}: a list of layer counts is needed, e.g. layers=[32,16,8]")
+    bad = [v for v in counts if not 1 <= v <= num_layers]
+    if bad:
+        raise DataError(f"layers={counts}: {bad} outside 1..{num_layers} (data.num_layers)")
+    return [int(v) for v in counts]
+
+
+def reduce_points(raw: np.ndarray, num_layers: int, num_kept: int, trim: str, layer_method: str, frame_id: str
+                  ) -> tuple[np.ndarray, dict[str, Any]]:
+    """The rows of ``raw`` (float32 [N, 4], a scan as stored) that the reduced copy keeps, in their order,
+    and the frame's manifest entry. Non-finite rows are dropped (the readers drop them too)."""
+    finite = np.isfinite(raw).all(axis=1)
+    rows = np.flatnonzero(finite)
+    points = torch.from_numpy(np.ascontiguousarray(raw[finite]))
+    layer = recover_layers(points, num_layers, layer_method)
+    by_order = layer_method in ("auto", "order") and rows_are_plausible(points, layers_from_order(points), num_layers)
+    entry: dict[str, Any] = {"points_read": int(raw.shape[0]), "nonfinite": int((~finite).sum()),
+                             "layer_method": "order" if by_order else "elevation"}
+    if trim == "layers":
+        kept = keep_even_layers(num_layers, num_kept)
+        keep = torch.isin(layer, kept).numpy()
+        entry["kept_layers"] = kept.tolist()
+    else:
+        n = points.shape[0]
+        g = torch.Generator().manual_seed(frame_seed(frame_id))
+        keep = np.zeros(n, dtype=bool)
+        keep[torch.randperm(n, generator=g)[: round(n * num_kept / num_layers)].numpy()] = True
+        entry["kept_layers"] = None
+    out = raw[rows[keep]]
+    entry["points_kept"] = int(out.shape[0])
+    return out, entry
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def _link_or_copy(src: Path, dst: Path, copy: bool, frame_ids: Sequence[str] | None = None) -> None:
+    """``dst`` as a symbolic link to ``src``, or with ``copy`` a folder of copies: of the files of
+    ``frame_ids`` (any suffix) when given, else of every file.
+
+    Raises:
+        DataError: ``dst`` is a folder where a link is wanted, or a link where copies are (another run's).
+    """
+    if not copy:
+        if dst.is_symlink():
+            if dst.resolve() == src.resolve():
+                return
+            dst.unlink()
+        elif dst.exists():
+            raise DataError(f"{dst}: a folder, not a link to {src} (written with copy=true? use the same copy= or another out=)")
+        dst.symlink_to(src.resolve(), target_is_directory=True)
+        return
+    if dst.is_symlink():
+        raise DataError(f"{dst}: a link to {dst.resolve()} (written with copy=false? use the same copy= or another out=)")
+    dst.mkdir(parents=True, exist_ok=True)
+    wanted = set(frame_ids) if frame_ids is not None else None
+    for f in sorted(src.iterdir()):
+        if f.is_file() and (wanted is None or f.name.split(".")[0] in wanted) and not (dst / f.name).exists():
+            tmp = dst / f".{f.name}.{os.getpid()}.tmp"
+            shutil.copy2(f, tmp)
+            tmp.replace(dst / f.name)
+
+
+def reduce_split(reader: KittiReader, out: Path, counts: Sequence[int], trim: str, copy: bool, source: dict[str, Any]
+                 ) -> dict[int, dict[str, Any]]:
+    """Write one reduced copy per layer count (module docstring); returns each copy's manifest."""
+    from rich.progress import Progress
+
+    manifests: dict[int, dict[str, Any]] = {}
+    subset = reader.subset_dir.name
+    with Progress(console=wide_console(), transient=False) as progress:
+        for count in counts:
+            root = out / f"layers_{count}"
+            velo = root / subset / "velodyne"
+            velo.mkdir(parents=True, exist_ok=True)
+            mfile = root / MANIFEST
+            old = json.loads(mfile.read_text()) if mfile.is_file() else {}
+            options = {"trim": trim, "layers": count, "num_layers": reader.num_layers, "split": str(reader.split_path),
+                       "layer_method": reader.layer_method}
+            if old and old.get("options") != options:
+                raise DataError(f"{root}: written with other options {old.get('options')} (now {options}): use another out=")
+            frames: dict[str, Any] = dict(old.get("frames", {}))
+            manifest = {"source": source, "options": options, "frames": frames}
+            task = progress.add_task(f"layers_{count}", total=len(reader.frame_ids))
+            for i, fid in enumerate(reader.frame_ids):
+                target = velo / f"{fid}.bin"
+                if fid in frames and target.is_file():
+                    progress.advance(task)
+                    continue
+                src = Path(reader.files(fid)["velodyne"])
+                if not src.is_file():
+                    raise DataError(f"{src}: point file not found (frame {fid} of {reader.split_path})")
+                if src.stat().st_size % 16:
+                    raise DataError(f"{src}: size {src.stat().st_size} bytes is not a multiple of 16 (4 float32 per point)")
+                raw = np.fromfile(src, dtype=np.float32).reshape(-1, 4)
+                try:
+                    kept, entry = reduce_points(raw, reader.num_layers, count, trim, reader.layer_method, fid)
+                except DataError as e:
+                    raise DataError(f"{src}: {e}") from None
+                _write_bytes_atomic(target, np.ascontiguousarray(kept, dtype=np.float32).tobytes())
+                frames[fid] = entry
+                if i % 50 == 49:
+                    write_text_atomic(mfile, json.dumps(manifest, indent=1) + "\n")
+                progress.advance(task)
+            for name in LINKED:
+                src_dir = reader.subset_dir / name
+                if src_dir.is_dir():
+                    _link_or_copy(src_dir, root / subset / name, copy, reader.frame_ids)
+            sets = reader.root / "ImageSets"
+            if sets.is_dir():
+                _link_or_copy(sets, root / "ImageSets", copy)
+            manifest["totals"] = {"frames": len(frames), "points_read": sum(e["points_read"] for e in frames.values()),
+                                  "points_kept": sum(e["points_kept"] for e in frames.values()),
+                                  "nonfinite": sum(e["nonfinite"] for e in frames.values()),
+                                  "by_elevation": sum(e["layer_method"] == "elevation" for e in frames.values())}
+            write_text_atomic(mfile, json.dumps(manifest, indent=1) + "\n")
+            manifests[count] = manifest
+    return manifests
+
+
+def run(cfg: DictConfig) -> dict[int, dict[str, Any]]:
+    """Entry point of ``ragno data reduce`` (module docstring)."""
+    from hydra.core.hydra_config import HydraConfig
+    from rich.table import Table
+
+    # trim is the training-trim config group (its choice names the variant; its options are unused here)
+    trim = str(HydraConfig.get().runtime.choices.get("trim"))
+    if trim not in ("layers", "uniform"):
+        raise DataError(f"trim={trim}: ragno data reduce writes trim=layers or trim=uniform copies")
+    if str(cfg.data.name) == "nuscenes":
+        raise DataError("data=nuscenes: ragno data reduce writes KITTI-layout copies only so far (data=kitti or data=synthetic)")
+    reader = build_reader(cfg, str(cfg.split))
+    if not isinstance(reader, KittiReader):
+        raise DataError(f"data={cfg.data.name}: ragno data reduce needs a KITTI-layout reader, got {type(reader).__name__}")
+    counts = layer_counts(cfg.layers, reader.num_layers)
+    out = Path(str(cfg.out)).expanduser()
+    if out.resolve() == reader.root.resolve() or reader.root.resolve() in out.resolve().parents:
+        raise DataError(f"out={out}: inside the source dataset {reader.root}; choose a folder outside it")
+    source = {"root": str(reader.root.resolve()), "subset": reader.subset_dir.name}
+    manifests = reduce_split(reader, out, counts, trim, bool(cfg["copy"]), source)  # cfg.copy is DictConfig.copy
+    table = Table(title=f"ragno data reduce: {len(reader.frame_ids)} frames of {reader.split_path.name}, trim={trim}")
+    for c in ("copy", "frames", "points kept", "share", "non-finite dropped", "layers by elevation"):
+        table.add_column(c, justify="left" if c == "copy" else "right")
+    for count, m in manifests.items():
+        t = m["totals"]
+        share = t["points_kept"] / max(t["points_read"], 1)
+        table.add_row(str(out / f"layers_{count}"), str(t["frames"]), f"{t['points_kept']:,}", f"{100 * share:.1f} %",
+                      str(t["nonfinite"]), str(t["by_elevation"]))
+    wide_console().print(table)
+    return manifests
