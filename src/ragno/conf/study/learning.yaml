@@ -90,6 +90,11 @@ arms:
   3d_all_prior01_val250: {runs_of: 3d_all_prior01, eval_data: &val250 [data=synthetic, data.frames=450, data.val_fraction=0.5556,
                                                                       data.sensor=hdl64, data.seed=0]}
   pp_all_val250: {runs_of: pp_all, eval_data: *val250}
+  3d_all_prior01_12ep_val250: {runs_of: 3d_all_prior01_12ep, eval_data: *val250}
+  # 12 epochs on the other presets of the spread target (is it the new default of scale=cpu?).
+  cam_few_prior01_12ep: [model=cam_few, net.prior=0.1, trainer.max_epochs=12]
+  cam3d_few_prior01_12ep: [model=cam3d_few, net.prior=0.1, trainer.max_epochs=12]
+  pp_all_12ep: [model=pp_all, trainer.max_epochs=12]
   cam_few_prior01_val250: {runs_of: cam_few_prior01, eval_data: *val250}
   cam3d_few_prior01_val250: {runs_of: cam3d_few_prior01, eval_data: *val250}
   # The BEV Base's 4x reduction at once on a sparse grid: Base stride 2 (no max-pool) on 0.25 m input cells,
@@ -100,9 +105,8 @@ questions:
     title: "The recipe against PointPillars (scale=cpu, 8 epochs, net.prior=0.1)"
     text: >
       The targets: 3D_all mAP >= PP_all's; Cam_few and Cam3D_few >= 0.9 x PP_all's; Pedestrian and Cyclist
-      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points. Cam3D_all has not been run with
-      net.prior=0.1 yet: its row is the prior 0.01's (the "prior" table).
-    arms: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, pp_few, 3d_few_prior01, cam_all_prior01, cam3d_all]
+      AP > 0 and within 15 points of PP_all's; seed std <= 2 mAP points (3D_all, Cam_few, Cam3D_few, PP_all).
+    arms: [pp_all, 3d_all_prior01, cam_few_prior01, cam3d_few_prior01, pp_few, 3d_few_prior01, cam_all_prior01, cam3d_all_prior01]
   targets_prior001:
     title: "The same with the prior 0.01 (the recipe before the prior question)"
     arms: [pp_all, 3d_all, cam_few, cam3d_few, pp_few, 3d_few, cam_all, cam3d_all]
@@ -133,8 +137,9 @@ questions:
     text: >
       Three seeds each. The *_val250 rows score the very checkpoints of the row above them on 250 validation frames
       (frames 200-449 of the same simulator: the 50 of every other table and 200 more): the same models, a larger sample.
-    arms: [3d_all_prior01, 3d_all_prior01_ema, 3d_all_prior01_12ep, 3d_all_prior01_val250, pp_all, pp_all_val250,
-           cam_few_prior01, cam_few_prior01_val250, cam3d_few_prior01, cam3d_few_prior01_val250]
+    arms: [3d_all_prior01, 3d_all_prior01_ema, 3d_all_prior01_12ep, 3d_all_prior01_val250, 3d_all_prior01_12ep_val250,
+           pp_all, pp_all_12ep, pp_all_val250, cam_few_prior01, cam_few_prior01_12ep, cam_few_prior01_val250,
+           cam3d_few_prior01, cam3d_few_prior01_12ep, cam3d_few_prior01_val250]
   overfit:
     title: "Is something wrong? 3D_all fitted to 20 frames and scored on them"
     arms: [overfit20]
