@@ -131,3 +131,44 @@ def test_bad_options_name_themselves(tiny_synthetic_root: Path, tmp_path: Path, 
     (missing / "ImageSets" / "val.txt").write_text("000042\n")
     assert main(["data", "reduce", "data=kitti", f"data.root={missing}", "split=val", "layers=[8]", f"out={tmp_path / 'm'}"]) == 2
     assert "000042.bin: point file not found (frame 000042" in capsys.readouterr().err
+
+
+def _check_nuscenes_copies(source: Path, out: Path, counts: list[int]) -> None:
+    from ragno.data.nuscenes import NuScenesReader
+
+    reader = NuScenesReader(source)
+    for count in counts:
+        root = out / f"layers_{count}"
+        manifest = json.loads((root / "ragno_reduce.json").read_text())
+        kept = keep_even_layers(32, count)
+        files = reader.lidar_files()
+        assert len(manifest["frames"]) == len(files) > 0
+        for tok, src in files:
+            raw = np.fromfile(src, dtype=np.float32).reshape(-1, 5)
+            layer = 31 - raw[:, 4].astype(np.int64)
+            want = raw[np.isin(layer, kept.numpy()) & np.isfinite(raw).all(axis=1)]
+            got = np.fromfile(root / manifest["frames"][tok]["file"], dtype=np.float32).reshape(-1, 5)
+            assert np.array_equal(got, want), (count, tok)
+        copy = NuScenesReader(root)  # tables and cameras linked: the reader sees the same samples
+        assert copy.frame_ids == reader.frame_ids
+        for i in (0, len(reader) - 1):
+            a, b = reader[i], copy[i]
+            assert torch.equal(b.points, a.points[torch.isin(a.layer, kept)]) and torch.equal(b.boxes.center, a.boxes.center)
+
+
+def test_reduced_nuscenes_copies_keep_the_rings_of_the_kept_layers(tmp_path: Path) -> None:
+    source = tmp_path / "nus"
+    assert main(["data", "synth", f"out={source}", "format=nuscenes", "frames=2", "sensor=hdl32", "seed=1", "val_fraction=0.0",
+                 "nuscenes.frames_per_scene=2", "sim.surround_width=320", "sim.surround_height=180", "sim.azimuth_res_deg=0.5"]) == 0
+    out = tmp_path / "reduced"
+    assert main(["data", "reduce", "data=nuscenes", f"data.root={source}", "split=val", "layers=[16,8]", f"out={out}"]) == 0
+    _check_nuscenes_copies(source, out, [16, 8])
+    assert (out / "layers_8" / "v1.0-mini").is_symlink() and (out / "layers_8" / "samples" / "CAM_FRONT").is_symlink()
+    assert "sweeps" in json.loads((out / "layers_8" / "ragno_reduce.json").read_text())["not_written"][0]
+
+
+@pytest.mark.real_data
+def test_reduced_copies_of_the_real_nuscenes_keyframes(nuscenes_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "reduced"
+    assert main(["data", "reduce", "data=nuscenes", f"data.root={nuscenes_root}", "split=val", "layers=[16,8]", f"out={out}"]) == 0
+    _check_nuscenes_copies(nuscenes_root, out, [16, 8])

@@ -402,6 +402,10 @@ class NuScenesReader:
     def __len__(self) -> int:
         return len(self._items)
 
+    def lidar_files(self) -> list[tuple[str, Path]]:
+        """(sample token, LIDAR_TOP file) of every selected keyframe, in keyframe order."""
+        return [(tok, self._views[(tok, LIDAR_CHANNEL)].file) for tok in self._keyframes]
+
     def calibration(self, i: int) -> tuple[NuScenesCalib, tuple[int, int]]:
         """Calibration of sample ``i`` and its image (height, width) per the tables ((0, 0) if unknown)."""
         k, cam = self._items[i]

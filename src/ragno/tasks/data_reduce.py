@@ -10,6 +10,12 @@ share ``eval.trim=uniform`` keeps; ragno eval draws it after the field-of-view f
 scan). ``image_2``, ``image_3``, ``calib``, ``label_2`` and ``ImageSets`` are symbolic links to the source
 folders (``copy=true``: copies of the split's files).
 
+nuScenes (``data=nuscenes``): ``out/layers_L/samples/LIDAR_TOP/*.pcd.bin`` of the split's keyframes keep
+the rings of the kept layers (layer = 31 - ring, as the reader numbers them; float32 x 5 in the source's
+order); the table folder, ``maps`` and the other ``samples/<channel>`` folders are links (or copies).
+``sweeps`` are not written: a multi-sweep detector would read the full-resolution sweeps (the manifest
+says so).
+
 Each copy has ``ragno_reduce.json``: the source, the options and, per frame, the kept layers, how the
 layers were recovered (scan order or elevation), the points read, kept and the non-finite rows dropped.
 Files are written under a temporary name and renamed; a rerun skips the frames already written.
@@ -56,6 +62,18 @@ def layer_counts(value: Any, num_layers: int) -> list[int]:
     return [int(v) for v in counts]
 
 
+def _keep(layer: torch.Tensor, num_layers: int, num_kept: int, trim: str, frame_id: str) -> tuple[np.ndarray, list[int] | None]:
+    """(which of the points with these layers the copy keeps, the kept layers or None for trim=uniform)."""
+    if trim == "layers":
+        kept = keep_even_layers(num_layers, num_kept)
+        return torch.isin(layer, kept).numpy(), kept.tolist()
+    n = int(layer.shape[0])
+    g = torch.Generator().manual_seed(frame_seed(frame_id))
+    keep = np.zeros(n, dtype=bool)
+    keep[torch.randperm(n, generator=g)[: round(n * num_kept / num_layers)].numpy()] = True
+    return keep, None
+
+
 def reduce_points(raw: np.ndarray, num_layers: int, num_kept: int, trim: str, layer_method: str, frame_id: str
                   ) -> tuple[np.ndarray, dict[str, Any]]:
     """The rows of ``raw`` (float32 [N, 4], a scan as stored) that the reduced copy keeps, in their order,
@@ -67,19 +85,23 @@ def reduce_points(raw: np.ndarray, num_layers: int, num_kept: int, trim: str, la
     by_order = layer_method in ("auto", "order") and rows_are_plausible(points, layers_from_order(points), num_layers)
     entry: dict[str, Any] = {"points_read": int(raw.shape[0]), "nonfinite": int((~finite).sum()),
                              "layer_method": "order" if by_order else "elevation"}
-    if trim == "layers":
-        kept = keep_even_layers(num_layers, num_kept)
-        keep = torch.isin(layer, kept).numpy()
-        entry["kept_layers"] = kept.tolist()
-    else:
-        n = points.shape[0]
-        g = torch.Generator().manual_seed(frame_seed(frame_id))
-        keep = np.zeros(n, dtype=bool)
-        keep[torch.randperm(n, generator=g)[: round(n * num_kept / num_layers)].numpy()] = True
-        entry["kept_layers"] = None
+    keep, entry["kept_layers"] = _keep(layer, num_layers, num_kept, trim, frame_id)
     out = raw[rows[keep]]
     entry["points_kept"] = int(out.shape[0])
     return out, entry
+
+
+def _read_raw(src: Path, fields: int, what: str) -> np.ndarray:
+    """A float32 point file as stored, [N, fields], every row (non-finite ones too).
+
+    Raises:
+        DataError: a missing file or a size that is not a whole number of points (naming ``what``).
+    """
+    if not src.is_file():
+        raise DataError(f"{src}: point file not found ({what})")
+    if src.stat().st_size % (4 * fields):
+        raise DataError(f"{src}: size {src.stat().st_size} bytes is not a multiple of {4 * fields} ({fields} float32 per point)")
+    return np.fromfile(src, dtype=np.float32).reshape(-1, fields)
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
@@ -142,11 +164,7 @@ def reduce_split(reader: KittiReader, out: Path, counts: Sequence[int], trim: st
                     progress.advance(task)
                     continue
                 src = Path(reader.files(fid)["velodyne"])
-                if not src.is_file():
-                    raise DataError(f"{src}: point file not found (frame {fid} of {reader.split_path})")
-                if src.stat().st_size % 16:
-                    raise DataError(f"{src}: size {src.stat().st_size} bytes is not a multiple of 16 (4 float32 per point)")
-                raw = np.fromfile(src, dtype=np.float32).reshape(-1, 4)
+                raw = _read_raw(src, 4, f"frame {fid} of {reader.split_path}")
                 try:
                     kept, entry = reduce_points(raw, reader.num_layers, count, trim, reader.layer_method, fid)
                 except DataError as e:
@@ -172,6 +190,70 @@ def reduce_split(reader: KittiReader, out: Path, counts: Sequence[int], trim: st
     return manifests
 
 
+def reduce_ring_points(raw: np.ndarray, num_layers: int, num_kept: int, trim: str, frame_id: str
+                       ) -> tuple[np.ndarray, dict[str, Any]]:
+    """nuScenes: the rows of ``raw`` (float32 [N, 5], the 5th field the ring, 0 = lowest laser) that the
+    reduced copy keeps, in their order, and the frame's manifest entry (layer = num_layers - 1 - ring)."""
+    finite = np.isfinite(raw).all(axis=1)
+    rows = np.flatnonzero(finite)
+    ring = raw[finite, 4]
+    if ((ring < 0) | (ring > num_layers - 1) | (ring != np.round(ring))).any():
+        raise DataError(f"ring index (5th field) must be an integer in 0-{num_layers - 1}")
+    layer = torch.from_numpy((num_layers - 1 - ring).astype(np.int64))
+    entry: dict[str, Any] = {"points_read": int(raw.shape[0]), "nonfinite": int((~finite).sum()), "layer_method": "ring"}
+    keep, entry["kept_layers"] = _keep(layer, num_layers, num_kept, trim, frame_id)
+    out = raw[rows[keep]]
+    entry["points_kept"] = int(out.shape[0])
+    return out, entry
+
+
+def reduce_nuscenes(reader: Any, out: Path, counts: Sequence[int], trim: str, copy: bool, source: dict[str, Any]
+                    ) -> dict[int, dict[str, Any]]:
+    """The nuScenes copies (module docstring); returns each copy's manifest."""
+    from ragno.data.nuscenes import LIDAR_CHANNEL, NUM_LAYERS
+
+    root = Path(reader.root)
+    files = reader.lidar_files()
+    manifests: dict[int, dict[str, Any]] = {}
+    for count in counts:
+        dst = out / f"layers_{count}"
+        mfile = dst / MANIFEST
+        old = json.loads(mfile.read_text()) if mfile.is_file() else {}
+        options = {"trim": trim, "layers": count, "num_layers": NUM_LAYERS, "version": reader.version,
+                   "keyframes": len(files)}
+        if old and old.get("options") != options:
+            raise DataError(f"{dst}: written with other options {old.get('options')} (now {options}): use another out=")
+        frames: dict[str, Any] = dict(old.get("frames", {}))
+        manifest = {"source": source, "options": options, "frames": frames,
+                    "not_written": ["sweeps (multi-sweep detectors would read full-resolution sweeps)"]}
+        for tok, src in files:
+            rel = src.resolve().relative_to(root.resolve())
+            target = dst / rel
+            if tok in frames and target.is_file():
+                continue
+            raw = _read_raw(src, 5, f"keyframe {tok}")
+            try:
+                kept, entry = reduce_ring_points(raw, NUM_LAYERS, count, trim, tok)
+            except DataError as e:
+                raise DataError(f"{src}: {e}") from None
+            target.parent.mkdir(parents=True, exist_ok=True)
+            _write_bytes_atomic(target, np.ascontiguousarray(kept, dtype=np.float32).tobytes())
+            entry["file"] = str(rel)
+            frames[tok] = entry
+        _link_or_copy(root / reader.version, dst / reader.version, copy)
+        for extra in ("maps",):
+            if (root / extra).is_dir():
+                _link_or_copy(root / extra, dst / extra, copy)
+        for channel in sorted(p for p in (root / "samples").iterdir() if p.is_dir() and p.name != LIDAR_CHANNEL):
+            _link_or_copy(channel, dst / "samples" / channel.name, copy)
+        manifest["totals"] = {"frames": len(frames), "points_read": sum(e["points_read"] for e in frames.values()),
+                              "points_kept": sum(e["points_kept"] for e in frames.values()),
+                              "nonfinite": sum(e["nonfinite"] for e in frames.values()), "by_elevation": 0}
+        write_text_atomic(mfile, json.dumps(manifest, indent=1) + "\n")
+        manifests[count] = manifest
+    return manifests
+
+
 def run(cfg: DictConfig) -> dict[int, dict[str, Any]]:
     """Entry point of ``ragno data reduce`` (module docstring)."""
     from hydra.core.hydra_config import HydraConfig
@@ -181,18 +263,26 @@ def run(cfg: DictConfig) -> dict[int, dict[str, Any]]:
     trim = str(HydraConfig.get().runtime.choices.get("trim"))
     if trim not in ("layers", "uniform"):
         raise DataError(f"trim={trim}: ragno data reduce writes trim=layers or trim=uniform copies")
-    if str(cfg.data.name) == "nuscenes":
-        raise DataError("data=nuscenes: ragno data reduce writes KITTI-layout copies only so far (data=kitti or data=synthetic)")
+    from ragno.data.nuscenes import NuScenesReader
+
     reader = build_reader(cfg, str(cfg.split))
-    if not isinstance(reader, KittiReader):
-        raise DataError(f"data={cfg.data.name}: ragno data reduce needs a KITTI-layout reader, got {type(reader).__name__}")
-    counts = layer_counts(cfg.layers, reader.num_layers)
+    nuscenes = isinstance(reader, NuScenesReader)
+    if not nuscenes and not isinstance(reader, KittiReader):
+        raise DataError(f"data={cfg.data.name}: ragno data reduce reads KITTI-layout or nuScenes data, got {type(reader).__name__}")
+    num_layers = int(cfg.data.get("num_layers", 32)) if nuscenes else reader.num_layers
+    counts = layer_counts(cfg.layers, num_layers)
     out = Path(str(cfg.out)).expanduser()
-    if out.resolve() == reader.root.resolve() or reader.root.resolve() in out.resolve().parents:
+    src_root = Path(reader.root).resolve()
+    if out.resolve() == src_root or src_root in out.resolve().parents:
         raise DataError(f"out={out}: inside the source dataset {reader.root}; choose a folder outside it")
-    source = {"root": str(reader.root.resolve()), "subset": reader.subset_dir.name}
-    manifests = reduce_split(reader, out, counts, trim, bool(cfg["copy"]), source)  # cfg.copy is DictConfig.copy
-    table = Table(title=f"ragno data reduce: {len(reader.frame_ids)} frames of {reader.split_path.name}, trim={trim}")
+    copy = bool(cfg["copy"])  # cfg.copy would be DictConfig.copy
+    if nuscenes:
+        manifests = reduce_nuscenes(reader, out, counts, trim, copy, {"root": str(src_root), "version": reader.version})
+        what = f"{len(reader.lidar_files())} keyframes of split {cfg.split}"
+    else:
+        manifests = reduce_split(reader, out, counts, trim, copy, {"root": str(src_root), "subset": reader.subset_dir.name})
+        what = f"{len(reader.frame_ids)} frames of {reader.split_path.name}"
+    table = Table(title=f"ragno data reduce: {what}, trim={trim}")
     for c in ("copy", "frames", "points kept", "share", "non-finite dropped", "layers by elevation"):
         table.add_column(c, justify="left" if c == "copy" else "right")
     for count, m in manifests.items():
