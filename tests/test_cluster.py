@@ -85,6 +85,9 @@ def test_lightning_takes_its_ranks_from_slurm(tmp_path: Path, monkeypatch) -> No
            "SLURM_NODELIST": "gpu[07-08]"}
     for k, v in env.items():
         monkeypatch.setenv(k, v)
+    for k in ("MASTER_ADDR", "MASTER_PORT"):  # Lightning's SLURM environment sets them in os.environ: undone after the
+        monkeypatch.setenv(k, "-")             # test (else later DDP runs of this process's children would rendezvous
+        monkeypatch.delenv(k)                  # at gpu07)
     with initialize_config_module("ragno.conf", version_base="1.3"):
         cfg = compose("train", overrides=["trainer.accelerator=cpu", "trainer.devices=8", "trainer.num_nodes=2", "trainer.strategy=ddp"])
     trainer = make_trainer(cfg, tmp_path)
