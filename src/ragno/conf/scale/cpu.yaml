@@ -20,6 +20,10 @@
 # Taken back one at a time on the fixed initialisation (3D_all, one seed each, against 50.9 ± 2.0 over 3 seeds):
 # label crops 38.9 (Cyclist 3.1), peak lr 1e-3 40.8, no clipping 46.0: still needed; a 30 % warm-up 52.6,
 # inside the noise: no longer needed, kept at 0.1 because every 3-seed result of the study used it.
+# The seed spread (docs/results/learning.md, "The seed spread"): 3D_all's 2.8 points over 3 seeds is not the
+# 50-frame validation set's (3.1 on 250 frames) and not helped by an EMA of the weights (ema=0.99); 12 epochs
+# bring it to 0.8 but Cam_few's from 0.6 to 2.4 (means +2.6 and +3.1): 8 epochs stay (1.5x less time);
+# trainer.max_epochs=12 is the measured option.
 label_crop: false
 voxel:
   cell: 0.125
