@@ -88,6 +88,12 @@ def test_lightning_takes_its_ranks_from_slurm(tmp_path: Path, monkeypatch) -> No
     for k in ("MASTER_ADDR", "MASTER_PORT"):  # Lightning's SLURM environment sets them in os.environ: undone after the
         monkeypatch.setenv(k, "-")             # test (else later DDP runs of this process's children would rendezvous
         monkeypatch.delenv(k)                  # at gpu07)
+    import lightning.fabric.utilities.rank_zero as fabric_rank_zero
+    import lightning.pytorch.utilities.rank_zero as pl_rank_zero
+    import lightning_utilities.core.rank_zero as utils_rank_zero
+
+    for fn in (pl_rank_zero.rank_zero_only, fabric_rank_zero.rank_zero_only, utils_rank_zero.rank_zero_only):
+        monkeypatch.setattr(fn, "rank", fn.rank)  # the DDP strategy sets rank 11 process-wide: restored after the test
     with initialize_config_module("ragno.conf", version_base="1.3"):
         cfg = compose("train", overrides=["trainer.accelerator=cpu", "trainer.devices=8", "trainer.num_nodes=2", "trainer.strategy=ddp"])
     trainer = make_trainer(cfg, tmp_path)
