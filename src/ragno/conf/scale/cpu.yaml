@@ -22,8 +22,8 @@
 # inside the noise: no longer needed, kept at 0.1 because every 3-seed result of the study used it.
 # The seed spread (docs/results/learning.md, "The seed spread"): 3D_all's 2.8 points over 3 seeds is not the
 # 50-frame validation set's (3.1 on 250 frames) and not helped by an EMA of the weights (ema=0.99); 12 epochs
-# bring it to 0.8 but Cam_few's from 0.6 to 2.4 (means +2.6 and +3.1): 8 epochs stay (1.5x less time);
-# trainer.max_epochs=12 is the measured option.
+# bring it to 0.8 but Cam_few's from 0.6 to 2.4 and Cam3D_few's from 1.1 to 2.05 (means +2.6, +3.1, +6.4):
+# 8 epochs stay (1.5x less time); trainer.max_epochs=12 is the measured option.
 label_crop: false
 voxel:
   cell: 0.125
