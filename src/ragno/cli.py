@@ -172,6 +172,7 @@ def in_multirun() -> bool:
 def record_failure(message: str) -> None:
     """In a multirun job, ``failed.json`` in the job's directory: the sweep summary's "failed" and its reason."""
     import json
+    from pathlib import Path
 
     from hydra.core.hydra_config import HydraConfig
 
@@ -181,8 +182,6 @@ def record_failure(message: str) -> None:
         return
     out = HydraConfig.get().runtime.output_dir
     if out:
-        from pathlib import Path
-
         write_text_atomic(Path(out) / "failed.json", json.dumps({"error": message}, indent=2) + "\n")
 
 
@@ -190,7 +189,7 @@ def objective(cfg: Any, result: Any) -> float | None:
     """What the task returns to Hydra: ``cfg.objective`` (e.g. ``val/mAP``) of a task that returns metrics, the
     value a sweeper such as Optuna optimises; None for the other tasks, or when the run has no such metric
     (no validation ran): then a warning names the metrics it has, and an Optuna trial counts as failed."""
-    key = cfg.get("objective") if hasattr(cfg, "get") else None
+    key = cfg.get("objective")
     if key is None or not isinstance(result, dict):
         return None
     if key not in result:

@@ -64,6 +64,7 @@ def one_cycle_pct(pct_start: float, total_steps: int) -> float:
         return 2.0 / total_steps
     return pct_start
 
+
 class RPNModule(L.LightningModule):
     """Training and validation of a region proposal network.
 

@@ -91,6 +91,13 @@ def reduce_points(raw: np.ndarray, num_layers: int, num_kept: int, trim: str, la
     return out, entry
 
 
+def _totals(frames: dict[str, Any]) -> dict[str, int]:
+    """A copy's frame count and point counts summed over its manifest's frames."""
+    e = list(frames.values())
+    return {"frames": len(e), "points_read": sum(x["points_read"] for x in e), "points_kept": sum(x["points_kept"] for x in e),
+            "nonfinite": sum(x["nonfinite"] for x in e), "by_elevation": sum(x["layer_method"] == "elevation" for x in e)}
+
+
 def _read_raw(src: Path, fields: int, what: str) -> np.ndarray:
     """A float32 point file as stored, [N, fields], every row (non-finite ones too).
 
@@ -181,10 +188,7 @@ def reduce_split(reader: KittiReader, out: Path, counts: Sequence[int], trim: st
             sets = reader.root / "ImageSets"
             if sets.is_dir():
                 _link_or_copy(sets, root / "ImageSets", copy)
-            manifest["totals"] = {"frames": len(frames), "points_read": sum(e["points_read"] for e in frames.values()),
-                                  "points_kept": sum(e["points_kept"] for e in frames.values()),
-                                  "nonfinite": sum(e["nonfinite"] for e in frames.values()),
-                                  "by_elevation": sum(e["layer_method"] == "elevation" for e in frames.values())}
+            manifest["totals"] = _totals(frames)
             write_text_atomic(mfile, json.dumps(manifest, indent=1) + "\n")
             manifests[count] = manifest
     return manifests
@@ -246,9 +250,7 @@ def reduce_nuscenes(reader: Any, out: Path, counts: Sequence[int], trim: str, co
                 _link_or_copy(root / extra, dst / extra, copy)
         for channel in sorted(p for p in (root / "samples").iterdir() if p.is_dir() and p.name != LIDAR_CHANNEL):
             _link_or_copy(channel, dst / "samples" / channel.name, copy)
-        manifest["totals"] = {"frames": len(frames), "points_read": sum(e["points_read"] for e in frames.values()),
-                              "points_kept": sum(e["points_kept"] for e in frames.values()),
-                              "nonfinite": sum(e["nonfinite"] for e in frames.values()), "by_elevation": 0}
+        manifest["totals"] = _totals(frames)
         write_text_atomic(mfile, json.dumps(manifest, indent=1) + "\n")
         manifests[count] = manifest
     return manifests

@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
-from ragno.tasks.study import Step, _hydra_list, _list, _mtime, mean_std, run_steps
+from ragno.tasks.study import Step, _hydra_list, _list, _mtime, fmt, mean_std, run_steps
 from ragno.tasks.train import write_json
 
 
@@ -123,7 +123,7 @@ def plan(cfg: DictConfig) -> list[Step]:
             ))
         ckpts = [run_path(out, runs_arm(table, name), s) / "checkpoints" / "last.ckpt" for s in arm["seeds"]]
         d = out / "evals" / name
-        eval_data = _data(cfg, out, {**arm, "data": arm["eval_data"]}) if arm["eval_data"] is not None else _data(cfg, out, arm)
+        eval_data = _data(cfg, out, {**arm, "data": arm["eval_data"] or arm["data"]})
         steps.append(Step(
             name, "eval",
             ["eval", f"ckpt={_hydra_list(ckpts)}", *eval_data, f"split={arm['eval_split']}", f"eval.layers={layers}",
@@ -182,14 +182,6 @@ def run(cfg: DictConfig) -> Path:
 
 # ---------------------------------------------------------------------------------------------
 # The report
-
-
-def fmt(values: Sequence[float], scale: float = 100.0) -> str:
-    """``mean ± std`` in percent (one value: the value alone)."""
-    m, s, n = mean_std(values)
-    if n == 0:
-        return "-"
-    return f"{scale * m:.1f}" if n == 1 else f"{scale * m:.1f} ± {scale * s:.1f}"
 
 
 def arm_results(out: Path, name: str, arm: dict[str, Any]) -> dict[str, Any]:

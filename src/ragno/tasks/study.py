@@ -360,12 +360,17 @@ def _values(v: Any) -> list[float]:
     return list(v) if isinstance(v, (list, tuple)) else [v]
 
 
-def _cell(v: Any) -> str:
-    """A table cell in %: one value as it is, several (seeds) as mean ± std."""
-    m, sd, n = mean_std(_values(v))
+def fmt(values: Sequence[float], scale: float = 100.0) -> str:
+    """``mean ± std`` in percent (one value: the value alone; none: "-")."""
+    m, s, n = mean_std(values)
     if n == 0:
         return "-"
-    return f"{100 * m:.1f}" if n == 1 else f"{100 * m:.1f} ± {100 * sd:.1f}"
+    return f"{scale * m:.1f}" if n == 1 else f"{scale * m:.1f} ± {scale * s:.1f}"
+
+
+def _cell(v: Any) -> str:
+    """A table cell in %: one value as it is, several (seeds) as mean ± std."""
+    return fmt(_values(v))
 
 
 def markdown_table(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> str:

@@ -81,17 +81,18 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
     Raises DataError when an explicit path does not exist.
     """
     ckpt = cfg.get("ckpt_path")
-    if ckpt is None and os.environ.get("SUBMITIT_EXECUTOR"):
-        last = out / "checkpoints" / "last.ckpt"
-        if last.is_file():
-            log.warning("submitit job with %s: continuing from it (a requeued job)", last)
-            return str(last)
-        return None
+    requeued = ckpt is None and bool(os.environ.get("SUBMITIT_EXECUTOR"))
+    if requeued:
+        ckpt = "last"
     if ckpt is None:
         return None
     if str(ckpt) == "last":
         last = out / "checkpoints" / "last.ckpt"
-        return str(last) if last.is_file() else None
+        if not last.is_file():
+            return None
+        if requeued:
+            log.warning("submitit job with %s: continuing from it (a requeued job)", last)
+        return str(last)
     path = Path(str(ckpt)).expanduser()
     if not path.is_file():
         raise DataError(
