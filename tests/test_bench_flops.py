@@ -114,7 +114,9 @@ def test_rpn_components_add_up_to_the_forward_and_fractions_are_over_the_limit()
 def test_the_command_prints_the_tables_and_writes_the_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "bench" / "model.json"
     assert main(["bench", "model", *PP, "compare=[cam_few]", f"bench.json={path}"]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    assert "warning" not in captured.err  # no training objective asked of a benchmark
     assert "Machine limits" in out and "of conv limit" in out and "by component" in out and "Full-frame inference" in out
     doc = json.loads(path.read_text())
     assert [p["preset"] for p in doc["presets"]] == ["PP_all", "Cam_few"]

@@ -59,7 +59,9 @@ def test_table_lists_every_stage_and_the_figures_add_up(tiny_run, capsys):
     threads = torch.get_num_threads()
     assert main(["bench", "pipeline", *overrides]) == 0
     assert torch.get_num_threads() == threads  # bench.threads=1 applies only while it runs
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    assert "warning: objective" not in captured.err
     r = json.loads(path.read_text())
     cfg = compose_bench(overrides)
     names = expected_stages(cfg)

@@ -66,6 +66,28 @@ def test_normalisation_and_padding() -> None:
     assert torch.all(x[1, :, 2:] == 0) and torch.all(x[1, :, :, 3:] == 0)  # padding -> 0, the mean colour
 
 
+@pytest.mark.parametrize("scale", [1.0, 0.5, 0.37])
+def test_network_input_is_normalise_then_resize(scale: float) -> None:
+    """The cheaper order (resize the raw images, normalise at the small size) gives what normalising
+    the full images, zeroing their padding and then resizing gives, padded batches included."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(3)
+    net = ResNet18FPN(width=8, input_scale=scale)
+    sizes = torch.tensor([[94, 310], [71, 203], [94, 150]])
+    images = torch.rand(3, 3, 94, 310)
+    images = images * net._real(images, sizes)[0][:, None, :, None] * net._real(images, sizes)[1][:, None, None, :]
+    for sz in (sizes, None):
+        ref = net.normalize(images, sz)
+        if scale != 1.0:
+            ref = F.interpolate(ref, size=net.scaled_size(images), mode="bilinear", align_corners=False, antialias=True)
+        got = net.network_input(images, sz)
+        assert got.shape == ref.shape
+        torch.testing.assert_close(got, ref, rtol=0, atol=2e-6)
+    if scale != 1.0:  # the padding's effect reaches into the resized image's border, as the reference's does
+        assert not torch.allclose(net.network_input(images, sizes)[1], net.network_input(images, None)[1], atol=1e-3)
+
+
 def test_imagenet_names_map_onto_core(tmp_path: Path) -> None:
     sd = torchvision_resnet18_state()
     path = tmp_path / "resnet18.pth"

@@ -82,8 +82,9 @@ def test_sample_upsampled_equals_upsample_then_sample() -> None:
         got = sample_upsampled(coarse, (H, W), pixels, b)
         # Both read positions in float32: at W = 1242 a position is exact to ~1e-4 px, values to ~1e-4.
         torch.testing.assert_close(got, expected, rtol=0, atol=2e-4 if W > 100 else 1e-6)
-        g1 = torch.autograd.grad(expected.sum(), coarse)[0]
-        g2 = torch.autograd.grad(got.sum(), coarse)[0]
+        up = torch.randn_like(expected)  # an arbitrary upstream gradient, each sample and channel its own
+        g1 = torch.autograd.grad((expected * up).sum(), coarse)[0]
+        g2 = torch.autograd.grad((got * up).sum(), coarse)[0]
         torch.testing.assert_close(g2, g1, rtol=0, atol=1e-4)
     assert sample_upsampled(torch.rand(1, 2, 3, 3), (12, 12), torch.zeros(0, 2), torch.zeros(0, dtype=torch.long)).shape == (0, 2)
 
@@ -96,6 +97,7 @@ def test_backbone_sample_is_its_map_sampled() -> None:
     torch.manual_seed(1)
     images = torch.rand(2, 3, 94, 310)
     sizes = torch.tensor([[94, 310], [80, 290]])
+    images[1, :, 80:], images[1, :, :, 290:] = 0.0, 0.0  # collate's zero padding
     pixels = torch.rand(500, 2) * torch.tensor([310.0, 94.0])
     b = torch.randint(0, 2, (500,))
     net = ResNet18FPN(8).eval()

@@ -254,6 +254,9 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from ragno.malloc import tune_malloc
+
+    tune_malloc()
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage())

@@ -31,6 +31,7 @@ bench:
   components: true     # with flops: one full-frame forward split by component (FLOPs, time, FLOP/s, fraction of the limit)
   json: null           # PATH: write every figure (each preset, the limits, the comparison) to this JSON file
 compare: null          # other presets to time with the same overrides, e.g. [cam_few]
+objective: null        # not a training run: nothing for a sweeper (train's val/mAP)
 
 hydra:
   run:

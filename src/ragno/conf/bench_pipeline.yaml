@@ -8,6 +8,7 @@ defaults:
   - override hydra/job_logging: stdout
 
 split: train          # a data.splits entry (train | val | test); KITTI-format data: any ImageSets name (trainval) or a split file
+objective: null        # not a training run: nothing for a sweeper (train's val/mAP)
 
 bench:
   threads: 1          # torch threads of the pipeline (1: a DataLoader worker's); null = torch's default, auto = all cores

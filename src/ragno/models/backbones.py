@@ -132,14 +132,13 @@ class ResNet18FPN(nn.Module):
         """ImageNet-normalised images, 0 beyond each real image: Tensor[B, 3, H, W] -> same shape."""
         x = (images - self.mean) / self.std
         if image_sizes is not None:
-            H, W = images.shape[-2:]
-            rows = torch.arange(H, device=images.device)[None, :] < image_sizes[:, :1]  # [B, H]
-            cols = torch.arange(W, device=images.device)[None, :] < image_sizes[:, 1:]  # [B, W]
-            x = x * (rows[:, None, :, None] & cols[:, None, None, :]).to(x.dtype)
+            rows, cols = self._real(images, image_sizes)
+            x = x * (rows[:, None, :, None] * cols[:, None, None, :])
         return x
 
     def forward(self, images: Tensor, image_sizes: Tensor | None = None) -> Tensor:
-        """RGB in [0, 1] (Tensor[B, 3, H, W]; real sizes Tensor[B, 2] (h, w)) -> Tensor[B, width, H, W]."""
+        """RGB in [0, 1] (Tensor[B, 3, H, W], 0 beyond each image's real size Tensor[B, 2] (h, w), as
+        ``collate`` pads) -> Tensor[B, width, H, W]."""
         return F.interpolate(self.features(images, image_sizes), size=images.shape[-2:], mode="bilinear", align_corners=False)
 
     def scaled_size(self, images: Tensor) -> tuple[int, int]:
@@ -153,10 +152,46 @@ class ResNet18FPN(nn.Module):
         """The RGB feature head's map before Up4: Tensor[B, width, ~H'/4, ~W'/4] (``scaled_size``)."""
         if images.ndim != 4 or images.shape[1] != 3:
             raise DataError(f"ResNet18FPN: images must be [B, 3, H, W], got {tuple(images.shape)}")
-        x = self.normalize(images, image_sizes)
-        if self.input_scale != 1.0:  # antialiased downscale; the padding stays 0 (the mean colour)
-            x = F.interpolate(x, size=self.scaled_size(images), mode="bilinear", align_corners=False, antialias=True)
-        return self.head(self.core(x))
+        return self.head(self.core(self.network_input(images, image_sizes)))
+
+    def network_input(self, images: Tensor, image_sizes: Tensor | None = None) -> Tensor:
+        """What the FPN core sees: ``normalize`` and then the antialiased ``input_scale`` resize,
+        computed the cheaper way round: the raw images are resized first and normalised at the
+        smaller size (at the CPU scale's 0.5, a quarter of the pixels), in one fused multiply-add.
+
+        The same values to float rounding: the resize is linear with weights that sum to 1, so for
+        images that are 0 beyond their real size (``collate``'s padding)
+        resize(M (x - m) / s) = resize(x) / s - resize(M) m / s, and the mask M = rows x cols
+        resizes one axis at a time (the antialiased resize is separable): Tensor[B, 3, H', W'].
+        """
+        B, _, H, W = images.shape
+        size = self.scaled_size(images)
+        inv = 1.0 / self.std
+        shift = -self.mean * inv
+        if size == (H, W):
+            x = torch.addcmul(shift, images, inv)
+            if image_sizes is None:
+                return x
+            rows, cols = self._real(images, image_sizes)
+            return x * (rows[:, None, :, None] * cols[:, None, None, :])
+        x = F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=True)
+        if image_sizes is None:
+            return torch.addcmul(shift, x, inv)
+        rows, cols = self._real(images, image_sizes)
+        # Two copies across the other axis: torch 2.13's antialiased resize of a map one pixel wide leaves it unchanged.
+        rows = F.interpolate(rows.view(B, 1, H, 1).expand(B, 1, H, 2), size=(size[0], 2), mode="bilinear", align_corners=False,
+                             antialias=True)[..., :1]  # [B, 1, H', 1]
+        cols = F.interpolate(cols.view(B, 1, 1, W).expand(B, 1, 2, W), size=(2, size[1]), mode="bilinear", align_corners=False,
+                             antialias=True)[:, :, :1]  # [B, 1, 1, W']
+        return torch.addcmul(x * inv, rows * cols, shift)
+
+    @staticmethod
+    def _real(images: Tensor, image_sizes: Tensor) -> tuple[Tensor, Tensor]:
+        """Which rows and columns of each padded image are real: Tensor[B, H], Tensor[B, W] (0 / 1, images' dtype)."""
+        H, W = images.shape[-2:]
+        rows = torch.arange(H, device=images.device)[None, :] < image_sizes[:, :1]
+        cols = torch.arange(W, device=images.device)[None, :] < image_sizes[:, 1:]
+        return rows.to(images.dtype), cols.to(images.dtype)
 
     def sample(self, images: Tensor, image_sizes: Tensor | None, pixels: Tensor, batch_index: Tensor) -> Tensor:
         """Bilinear samples of the Up4 map at the main ``pixels`` (of the original images), without

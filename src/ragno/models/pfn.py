@@ -57,7 +57,8 @@ def pfn_inputs(
         coords (Tensor[V, 3], long): (sample, ix, iy) on ``grid``'s input cells.
         grid: the BEV grid; z_offset: the pillar centre's height (m).
         select (Tensor[P], long, optional): only these points, as flat indices v * K + k into the
-            [V, K] slots (real points only, e.g. ``mask.flatten().nonzero()[:, 0]``).
+            [V, K] slots (real points only, each selected pillar's all of them, e.g.
+            ``mask.flatten().nonzero()[:, 0]``: the mean is taken over the selected points).
 
     Returns:
         Tensor[V, K, 10], float32 (rows of padded points are meaningless; select with ``mask``); with
@@ -65,16 +66,20 @@ def pfn_inputs(
         the padded [V, K, 10] tensor (the PFN's forward: 5-10x fewer rows).
     """
     p = points.to(torch.float32)
-    m = mask.to(torch.float32)[..., None]  # [V, K, 1]
-    count = m.sum(dim=1).clamp(min=1)  # [V, 1]
-    mean = (p[..., :3] * m).sum(dim=1) / count  # [V, 3]
     xc, yc = grid.cell_center(coords[:, 1], coords[:, 2])
     centre = torch.stack([xc, yc, torch.full_like(xc, float(z_offset))], dim=1)  # [V, 3]
     if select is None:
+        m = mask.to(torch.float32)[..., None]  # [V, K, 1]
+        mean = (p[..., :3] * m).sum(dim=1) / m.sum(dim=1).clamp(min=1)  # [V, 3]
         return torch.cat([p, p[..., :3] - mean[:, None, :], p[..., :3] - centre[:, None, :]], dim=2)
-    pillar = select // p.shape[1]
+    V, K = mask.shape
+    pillar = select // K
     q = p.flatten(0, 1).index_select(0, select)  # [P, 4]
-    return torch.cat([q, q[:, :3] - mean[pillar], q[:, :3] - centre[pillar]], dim=1)
+    # The mean from the selected points alone (a pillar's selected points are all its real ones): one
+    # [P, 3] index_add_ instead of a pass over the padded [V, K, 3] slots (6 of PP_all's 15 ms per frame).
+    count = torch.bincount(pillar, minlength=V).clamp(min=1).to(torch.float32)[:, None]
+    mean = torch.zeros(V, 3, dtype=torch.float32, device=p.device).index_add_(0, pillar, q[:, :3]) / count
+    return torch.cat([q, q[:, :3] - mean.index_select(0, pillar), q[:, :3] - centre.index_select(0, pillar)], dim=1)
 
 
 class _PillarMax(torch.autograd.Function):

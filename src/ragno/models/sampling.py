@@ -113,14 +113,16 @@ def sample_upsampled(features: Tensor, size: tuple[int, int], pixels: Tensor, ba
     ix, wx = _axis_texels(cx(x0), cx(x1), x - x0, w)  # [V, 3]
     iy, wy = _axis_texels(cy(y0), cy(y1), y - y0, h)
     rows = ((batch_index[:, None, None] * h + iy[:, :, None]) * w + ix[:, None, :]).view(V, 9)
-    table = features.permute(0, 2, 3, 1).reshape(B * h * w, C)  # channels-last rows (a view if it is already)
+    # Channels-last rows, contiguous: embedding_bag reads a strided table (the view of an NCHW map) ~15x slower.
+    table = features.permute(0, 2, 3, 1).reshape(B * h * w, C).contiguous()
     return _WeightedRows.apply(table, rows, (wy[:, :, None] * wx[:, None, :]).view(V, 9))
 
 
 class _WeightedRows(torch.autograd.Function):
     """out[v] = sum_j weights[v, j] table[rows[v, j]]: ``embedding_bag``'s fused forward (no [V, 9, C]
-    tensor), and a backward that adds each weighted output gradient to its rows (``index_add_``);
-    ``embedding_bag``'s own backward and ``index_select`` + sum were both 2x slower on a CPU."""
+    tensor), and a backward that adds each weighted output gradient to its rows (``index_add_``), one
+    of the 9 block positions at a time ([V, C] each: the single [V * 9, C] product and its ``index_add_``
+    took 2.5x as long on a CPU); ``embedding_bag``'s own backward and ``index_select`` + sum were slower still."""
 
     @staticmethod
     def forward(ctx, table: Tensor, rows: Tensor, weights: Tensor) -> Tensor:  # type: ignore[override]
@@ -131,5 +133,9 @@ class _WeightedRows(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
         rows, weights = ctx.saved_tensors
-        src = (grad[:, None, :] * weights[:, :, None].to(grad.dtype)).reshape(-1, grad.shape[1])
-        return grad.new_zeros(ctx.num_rows, grad.shape[1]).index_add_(0, rows.reshape(-1), src), None, None
+        grad = grad.contiguous()
+        weights = weights.to(grad.dtype)
+        out = grad.new_zeros(ctx.num_rows, grad.shape[1])
+        for j in range(rows.shape[1]):  # the 9 positions of the 3 x 3 block
+            out.index_add_(0, rows[:, j], grad * weights[:, j : j + 1])
+        return out, None, None
