@@ -30,6 +30,7 @@ def test_paper_study_plan_has_every_preset_ablation_and_evaluation_over_seeds(tm
     assert [s.name.split("/")[1] for s in trains.values()] == ["seed0"] * 12 + ["seed1"] * 12 + ["seed2"] * 12  # whole seeds first
     for name, s in trains.items():  # one scale for every model, the seed last (it wins)
         assert "scale=cpu" in s.args and "ckpt_path=last" in s.args and f"seed={name[-1]}" in s.args
+        assert "trainer.check_val_every_n_epoch=4" in s.args
         assert s.out == tmp_path.resolve() / "runs" / name.split("/")[0] / f"seed{name[-1]}"
         assert not [a for a in s.args[s.args.index(f"seed={name[-1]}") + 1:] if a.startswith("seed=")]
     assert "merge=max" in trains["cam_few_merge_max/seed1"].args and "label_crop=true" in trains["3d_all_crop/seed2"].args

@@ -5,7 +5,9 @@
 name: paper_cpu
 # Overrides of every training run (and the data of every KITTI-format evaluation).
 data: [data=synthetic, data.frames=250, data.val_fraction=0.2, data.sensor=hdl64, data.seed=0]
-train: [scale=cpu]
+# Validation at epochs 4 and 8 only: the report scores last.ckpt with ragno eval; the other epochs'
+# passes only fed best.ckpt and the run's curves.
+train: [scale=cpu, trainer.check_val_every_n_epoch=4]
 seeds: [0, 1, 2]           # each run once per seed (seed=K is added to its command); any list: study.seeds=[0]
 # The nuScenes-format set (evaluation only): `ragno data synth format=nuscenes`, hdl32 + six cameras.
 transfer: {frames: 20, sensor: hdl32, seed: 1, val_fraction: 0.0, frames_per_scene: 10}
