@@ -44,7 +44,8 @@ def probe(env_value: str | None) -> dict:
 def test_tuned_allocator_reuses_memory() -> None:
     tuned, default = probe(None), probe("default")
     assert tuned["tuned"] is True and default["tuned"] is False
-    # 10 rounds of 300 MiB made and dropped are 768,000 pages: glibc's default faults on most, the tuned heap on few (what fragmentation adds).
+    # 10 rounds of 300 MiB made and dropped are 768,000 pages: glibc's default faults on most of them,
+    # the tuned heap on few (what fragmentation adds).
     assert default["faults"] > 100_000, default
     assert tuned["faults"] < default["faults"] / 20, (tuned, default)
 

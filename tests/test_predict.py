@@ -191,10 +191,10 @@ def test_label_files_round_trip_through_the_kitti_reader(
         assert len(boxes) == len(props) > 0
         want = torch.tensor([[*p["center"], p["z"], p["side"], p["height"], p["score"]] for p in props])
         got = torch.cat([boxes.center, boxes.size[:, [0, 2]], boxes.score[:, None]], 1)
-        # Label files hold 2 decimals (location in the camera frame, dimensions); scores 4.
-        assert torch.allclose(got[:, :5], want[:, :5], atol=0.015), (got - want).abs().amax(0)
+        # Result files hold 4 decimals (location in the camera frame, dimensions); scores 9 digits.
+        assert torch.allclose(got[:, :5], want[:, :5], atol=2e-4), (got - want).abs().amax(0)
         assert torch.allclose(boxes.size[:, 0], boxes.size[:, 1])  # l = w: a square
-        assert torch.allclose(got[:, 5], want[:, 5], atol=6e-5)
+        assert torch.allclose(got[:, 5], want[:, 5], atol=1e-6)
         assert torch.allclose(boxes.yaw, torch.full_like(boxes.yaw, -math.pi / 2), atol=1e-6)  # rotation_y 0
         assert [classes[k] for k in boxes.label.tolist()] == [p["class"] for p in props]
         assert torch.isfinite(boxes.box2d).all()

@@ -35,7 +35,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(("train",), "train", "ragno.tasks.train:run",
             "train a preset (model=cam_few, 3d_all, ...); the default: synthetic data at CPU scale"),
     Command(("eval",), "eval", "ragno.tasks.evaluate:run",
-            "BEV AP of checkpoints by number of test laser layers: table, JSON/CSV and figure"),
+            "BEV AP of checkpoints or result folders by number of test layers: table, JSON/CSV, figure"),
     Command(("predict",), "predict", "ragno.tasks.predict:run",
             "proposals per frame in KITTI label format and JSON; pictures with viz=true"),
     Command(("diagnose",), "diagnose", "ragno.tasks.diagnose:run",

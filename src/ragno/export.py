@@ -234,28 +234,36 @@ def kitti_objects(boxes: Boxes, classes: Sequence[str], lidar_to_camera: Tensor)
     return objects
 
 
+#: Decimals of the geometric fields of the result files ``ragno predict`` writes: 4, OpenPCDet's result
+#: files' precision (KITTI's labels have 2, which moves a square by up to 7 mm). The score is written with
+#: 9 significant digits, the network's float32 score exactly: rounded scores tie, and ties re-rank
+#: detections (a one-epoch network's scores all round to 0.100000), so ``ragno eval results=`` on the
+#: files would not give the checkpoint's AP.
+DECIMALS = 4
+
+
 def label_text(objects: Sequence[KittiObject]) -> str:
-    """A KITTI label file's text: one ``format_label_line`` per object ("" when there are none)."""
-    return "".join(format_label_line(o) + "\n" for o in objects)
+    """A result file's text: one ``format_label_line`` per object ("" when there are none)."""
+    return "".join(format_label_line(o, DECIMALS, None) + "\n" for o in objects)
 
 
-def _as_written(v: float, decimals: int = 2) -> float:
-    """``v`` as a label file holds it (``format_label_line`` rounds to this many decimals)."""
-    return float(f"{v:.{decimals}f}")
+def _as_written(v: float, decimals: int | None = DECIMALS) -> float:
+    """``v`` as a result file holds it (``format_label_line``: ``decimals`` decimals, None: 9 significant digits)."""
+    return float(f"{v:.9g}") if decimals is None else float(f"{v:.{decimals}f}")
 
 
 def kitti_record(obj: KittiObject) -> dict[str, Any]:
-    """The fields of a label line as JSON, with the values the label file holds (2 decimals, score 4)."""
+    """The fields of a label line as JSON, with the values the result file holds (``DECIMALS``)."""
     return {
         "type": obj.type,
-        "truncated": _as_written(obj.truncated),
+        "truncated": _as_written(obj.truncated, 2),
         "occluded": int(obj.occluded),
         "alpha": _as_written(obj.alpha),
         "bbox": [_as_written(v) for v in obj.bbox],
         "dimensions": [_as_written(v) for v in (obj.h, obj.w, obj.l)],
         "location": [_as_written(v) for v in obj.location],
         "rotation_y": _as_written(obj.rotation_y),
-        "score": _as_written(obj.score if obj.score is not None else 1.0, 4),
+        "score": _as_written(obj.score if obj.score is not None else 1.0, None),
     }
 
 

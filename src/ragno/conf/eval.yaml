@@ -3,13 +3,20 @@
 #   ragno eval ckpt=PATH data=kitti data.root=ROOT eval.layers=[64,48,32,24,16,8]
 #   ragno eval ckpt=[a.ckpt,b.ckpt] | ckpt=SWEEP_DIR                      (one table and figure comparing them)
 #   ragno eval ckpt=PATH data=nuscenes data.root=ROOT eval.topk=40        (transfer; AP per camera too)
+#   ragno eval results=[DIR_64,DIR_32,DIR_16,DIR_8] results_layers=[64,32,16,8] data=kitti data.root=ROOT
+#                                            (any detector's KITTI-format result folders, one per layer count;
+#                                             several detectors: results=[[A_64,...],[B_64,...]] results_names=[A,B])
 # The network, its grid and classes come from each checkpoint; the data from this command.
 defaults:
   - data: synthetic
   - override hydra/help: ragno
   - _self_
 
-ckpt: ???            # a checkpoint, a run or sweep directory, or a list [a,b,...]
+ckpt: null           # a checkpoint, a run or sweep directory, or a list [a,b,...] (this, results=, or both)
+results: null        # KITTI-format result folders (one .txt per frame, label lines with a score): a folder, a list
+                     # (one detector, one folder per results_layers entry) or a list of lists (several detectors)
+results_layers: null # the test layer count of each detector's folders, in order (null: one folder, unaltered clouds)
+results_names: null  # one name per detector (default: the parent folder's name of its first folder)
 split: val           # a data.splits entry (train | val | test); KITTI-format data: any ImageSets name (trainval) or a split file
 seed: 0
 eval:
@@ -29,6 +36,12 @@ eval:
   precision: "32"    # 32 | bf16 | 16 (autocast)
   channels_last: auto  # the networks' weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
   compile: false     # torch.compile each network (dynamic shapes); the summary prints each one's compile time (ragno.speed)
+  results_box: auto  # results= squares for the paper's measure: diagonal = sqrt(w^2 + l^2) (as the ground truth's) |
+                     # side = w (ragno predict's squares) | auto = side for ragno predict's folders, else diagonal
+  results_range: {x: [0.0, 50.0], y: [-25.0, 25.0]}  # results=, paper's measure: the search space (PAPER.md; every ragno
+                     # model's grid): ground truth centred outside is ignored, detections centred outside are left out (counted)
+  kitti: true        # results=: also the standard KITTI BEV AP on rotated boxes (IoU 0.7 Car, 0.5 Pedestrian / Cyclist;
+                     # R40 and R11; easy / moderate / hard), ragno.kitti_bev
 
 hydra:
   run:

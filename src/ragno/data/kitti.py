@@ -182,12 +182,17 @@ def parse_label_file(path: str | Path) -> list[KittiObject]:
     return objects
 
 
-def format_label_line(obj: KittiObject) -> str:
-    """One label line with KITTI's precision (2 decimals, as the official files); the score, when
-    present, gets 4 decimals so that detections stay ranked. ``parse_label_file`` reads it back."""
+def format_label_line(obj: KittiObject, decimals: int = 2, score_decimals: int | None = 4) -> str:
+    """One label line, by default with KITTI's precision (2 decimals, as the official files) and the
+    score, when present, with 4 decimals so that detections stay ranked; ``score_decimals=None``
+    writes the score with 9 significant digits, which give a float32 score back exactly (result files,
+    ``ragno.export``). ``parse_label_file`` reads it back."""
     vals = [obj.truncated, obj.occluded, obj.alpha, *obj.bbox, obj.h, obj.w, obj.l, *obj.location, obj.rotation_y]
-    text = f"{obj.type} {vals[0]:.2f} {int(vals[1])} " + " ".join(f"{v:.2f}" for v in vals[2:])
-    return text + (f" {obj.score:.4f}" if obj.score is not None else "")
+    d = int(decimals)
+    text = f"{obj.type} {vals[0]:.2f} {int(vals[1])} " + " ".join(f"{v:.{d}f}" for v in vals[2:])
+    if obj.score is None:
+        return text
+    return text + (f" {obj.score:.9g}" if score_decimals is None else f" {obj.score:.{int(score_decimals)}f}")
 
 
 def camera_to_lidar_boxes(

@@ -11,6 +11,13 @@ camera is added (``eval_cameras.csv``). Everything is written to the Hydra run d
 
 The network, its grid and classes come from each checkpoint; the data (``data=...``) from the
 command, so a KITTI-trained model is evaluated on nuScenes with ``data=nuscenes eval.topk=40``.
+
+``results=`` scores any detector's KITTI-format result folders instead of (or beside) checkpoints, one
+folder per test layer count (``results_layers``), several detectors at once (``ragno.results``): the
+same table, JSON, CSV and figure with the paper's measure, and the standard KITTI BEV AP on rotated
+boxes (``ragno.kitti_bev``: R40 and R11, easy / moderate / hard) in a second table, ``eval_kitti.csv``
+and ``eval_kitti.png``. The layers of a result folder are whatever its detector saw: ``ragno data
+reduce`` writes the copies of the split that such a detector is run on.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -30,12 +38,16 @@ from rich.table import Table
 from ragno.console import wide_console
 from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
+from ragno.data.grid import BEVGrid
 from ragno.data.io import write_text_atomic
+from ragno.data.kitti import KittiReader, objects_to_boxes, parse_calib, parse_label_file
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
 from ragno.metrics import BEVAveragePrecision
+from ragno.models.decode import Proposals
 from ragno.module import boxes_on_grid
+from ragno.results import FolderRead, detections_to_proposals, read_folder, result_folders
 from ragno.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.tasks.train import run_dir, write_json
 from ragno.threads import apply_cpu_threads
@@ -60,6 +72,12 @@ class EvalRow:
     num_det: int
     frames: int
     points: int = 0  # points the model saw, all frames (after the field of view and the trim)
+    # results= rows: the KITTI BEV AP on rotated boxes (``KittiBEVResult.to_dict``), frames of the split
+    # without a result file (no detections), detections centred outside the search space and of other types
+    kitti: dict[str, Any] | None = None
+    missing_frames: int = 0
+    outside: int = 0
+    other_types: int = 0
 
 
 @dataclass
@@ -209,6 +227,129 @@ def evaluate_model(
     return row, cam_rows
 
 
+@dataclass
+class FrameTruth:
+    """One frame's ground truth for scoring result files: the paper's measure's boxes (LiDAR frame, on
+    the search space), DontCare regions and projection, and the label file's objects (KITTI's measure)."""
+
+    calib: Any
+    boxes: Any
+    dontcare: Any
+    lidar_to_image: Any
+    objects: list[Any]
+
+
+def frame_truths(reader: KittiReader, grid: BEVGrid) -> dict[str, FrameTruth]:
+    """Every frame's ``FrameTruth`` from its label and calibration files (no scan or image is read)."""
+    out: dict[str, FrameTruth] = {}
+    for fid in reader.frame_ids:
+        files = reader.files(fid)
+        calib = parse_calib(files["calib"])
+        objects = parse_label_file(files["label"])
+        boxes, dontcare = objects_to_boxes(objects, calib, reader.classes, reader.class_map)
+        out[fid] = FrameTruth(calib, boxes_on_grid([boxes], grid)[0], dontcare, calib.lidar_to_image(reader.camera), objects)
+    return out
+
+
+def results_grid(cfg: DictConfig) -> BEVGrid:
+    """The search space of ``eval.results_range`` (a grid whose cell size does not matter here)."""
+    r = cfg.eval.get("results_range") or {"x": [0.0, 50.0], "y": [-25.0, 25.0]}
+    try:
+        x, y = (float(r["x"][0]), float(r["x"][1])), (float(r["y"][0]), float(r["y"][1]))
+    except (KeyError, TypeError, IndexError, ValueError):
+        raise DataError(f"eval.results_range must be {{x: [min, max], y: [min, max]}} (m), got {r}") from None
+    if not (x[0] < x[1] and y[0] < y[1]):
+        raise DataError(f"eval.results_range must have min < max, got x {list(x)}, y {list(y)}")
+    cell = min(x[1] - x[0], y[1] - y[0]) / 8
+    return BEVGrid(x, y, cell, 1)
+
+
+def evaluate_results(
+    read: FolderRead, cfg: DictConfig, reader: KittiReader, truths: dict[str, FrameTruth], grid: BEVGrid, kitti: bool
+) -> EvalRow:
+    """The paper's BEV AP (and KITTI's, with ``kitti``) of one result folder on the command's split."""
+    classes = tuple(cfg.data.classes)
+    metric = _metric(cfg, classes)
+    topk = cfg.eval.topk
+    outside = other = 0
+    kept_dets = 0
+    gt_frames, det_frames = [], []
+    if kitti:
+        from ragno.kitti_bev import KittiFrameObjects
+    for fid in reader.frame_ids:
+        t = truths[fid]
+        objs = read.objects.get(fid, [])
+        props, n_other = detections_to_proposals(objs, t.calib, classes, reader.class_map, read.box_rule)
+        other += n_other
+        inside = grid.inside(props.center) if len(props) else torch.zeros(0, dtype=torch.bool)
+        outside += int((~inside).sum())
+        if not bool(inside.all()):
+            props = Proposals(props.center[inside], props.side[inside], props.score[inside], props.label[inside])
+        if topk is not None and len(props) > int(topk):
+            k = int(topk)
+            props = Proposals(props.center[:k], props.side[:k], props.score[:k], props.label[:k])
+        kept_dets += len(props)
+        metric.update([props], [t.boxes], [t.dontcare], t.lidar_to_image[None])
+        if kitti:
+            gt_frames.append(KittiFrameObjects.from_objects(t.objects))
+            det_frames.append(KittiFrameObjects.from_objects(objs))
+    row = _row(metric.compute_result(), read.folder.detector, read.folder.path, read.folder.layers, "results", "all",
+               len(reader.frame_ids), 0)
+    row.num_det = kept_dets
+    row.missing_frames, row.outside, row.other_types = len(read.missing), outside, other
+    if kitti:
+        from ragno.kitti_bev import kitti_bev_ap
+
+        row.kitti = kitti_summary(kitti_bev_ap(gt_frames, det_frames, classes=classes))
+    return row
+
+
+def kitti_summary(res: Any) -> dict[str, Any]:
+    """A ``KittiBEVResult`` as the JSON of an ``EvalRow``: AP by class, difficulty and interpolation
+    (fractions; NaN without ground truth), valid ground truths, the mean over classes, the IoU thresholds."""
+    diffs = ("easy", "moderate", "hard")
+    return {
+        "ap": {c: {d: {"r40": res.ap(c, d, "R40"), "r11": res.ap(c, d, "R11")} for d in diffs} for c in res.classes},
+        "num_gt": {c: {d: int(res.num_gt[i, j]) for j, d in enumerate(diffs)} for i, c in enumerate(res.classes)},
+        "mean": {d: {"r40": res.mean(d, "R40"), "r11": res.mean(d, "R11")} for d in diffs},
+        "min_overlap": dict(zip(res.classes, (float(v) for v in res.min_overlap))),
+    }
+
+
+def kitti_table(rows: Sequence[EvalRow], classes: Sequence[str], interpolation: str) -> Table:
+    """KITTI's BEV AP (%) of the ``results=`` rows: a column per class and difficulty, and the mean at moderate."""
+    table = Table(title=f"KITTI BEV AP|{interpolation.upper()} on rotated boxes (%; IoU 0.7 Car, 0.5 Pedestrian and Cyclist)")
+    table.add_column("layers", justify="right")
+    table.add_column("detector")
+    for c in classes:
+        for d in ("easy", "mod.", "hard"):
+            table.add_column(f"{c} {d}", justify="right")
+    table.add_column("mAP mod.", justify="right")
+    for r in rows:
+        if r.kitti is None:
+            continue
+        cells = [_pct(r.kitti["ap"][c][d][interpolation]) for c in classes for d in ("easy", "moderate", "hard")]
+        table.add_row("all" if r.layers is None else str(r.layers), r.model, *cells, _pct(r.kitti["mean"]["moderate"][interpolation]))
+    return table
+
+
+def _kitti_csv_text(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["detector", "layers", "class", "difficulty", "AP_R40", "AP_R11", "num_gt", "folder"])
+    for r in rows:
+        if r.kitti is None:
+            continue
+        for c in (*classes, "mAP"):
+            for d in ("easy", "moderate", "hard"):
+                if c == "mAP":
+                    v, n = r.kitti["mean"][d], ""
+                else:
+                    v, n = r.kitti["ap"][c][d], r.kitti["num_gt"][c][d]
+                w.writerow([r.model, "" if r.layers is None else r.layers, c, d, f"{v['r40']:.6f}", f"{v['r11']:.6f}", n, r.checkpoint])
+    return buf.getvalue()
+
+
 def _pct(v: float) -> str:
     return "-" if v != v else f"{100 * v:.2f}"
 
@@ -276,34 +417,69 @@ def run(cfg: DictConfig) -> EvalReport:
     out.mkdir(parents=True, exist_ok=True)
     e = cfg.eval
     classes = tuple(cfg.data.classes)
-    device = resolve_device(str(e.device), "eval.device")
-    if device.type == "cpu":
-        apply_cpu_threads(e.get("threads", "auto"), int(e.num_workers), "eval.threads")
-    paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
-    models = [load_model(p, device) for p in paths]
+    if cfg.get("ckpt") is None and cfg.get("results") is None:
+        raise DataError("ragno eval needs ckpt=... (checkpoints, run or sweep folders) or results=... (KITTI-format result folders)")
+    folders = result_folders(cfg.results, cfg.get("results_layers"), cfg.get("results_names")) if cfg.get("results") is not None else []
+    models: list[TrainedModel] = []
+    if cfg.get("ckpt") is not None:
+        device = resolve_device(str(e.device), "eval.device")
+        if device.type == "cpu":
+            apply_cpu_threads(e.get("threads", "auto"), int(e.num_workers), "eval.threads")
+        paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
+        models = [load_model(p, device) for p in paths]
     compile_net = flag(e.get("compile", False), "eval.compile")
-    channels_last = channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type)
-    for m in models:
-        prepare_network(m.module.model, channels_last, compile_net)
+    if models:
+        channels_last = channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type)
+        for m in models:
+            prepare_network(m.module.model, channels_last, compile_net)
     times = [CallTimes() for _ in models]
     _check_classes(models, classes)
     names = model_names(models)
     layers = resolve_layers(OmegaConf.to_object(e.layers) if isinstance(e.layers, ListConfig) else e.layers, int(cfg.data.num_layers))
     per_camera = str(cfg.data.name) == "nuscenes" if str(e.per_camera) == "auto" else bool(e.per_camera)
     reader = labelled_reader(cfg)
+    if folders and not isinstance(reader, KittiReader):
+        raise DataError(
+            f"results= scores KITTI-format result files on KITTI-layout data (data=kitti or data=synthetic), not data={cfg.data.name}"
+        )
     report = EvalReport(classes, str(cfg.data.name), str(cfg.split), str(e.trim), e.topk, out=str(out))
     console = wide_console()
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as progress:
-        for n in layers:
+        for n in layers if models else []:
             for model, name, t in zip(models, names, times):
                 row, cam_rows = evaluate_model(model, name, cfg, reader, n, per_camera, progress, t)
                 report.rows.append(row)
                 report.camera_rows += cam_rows
+        if folders:
+            kitti = flag(e.get("kitti", True), "eval.kitti")
+            grid = results_grid(cfg)
+            truths = frame_truths(reader, grid)
+            task = progress.add_task("result folders", total=len(folders))
+            for folder in folders:
+                read = read_folder(folder, reader.frame_ids, str(e.get("results_box", "auto")))
+                report.rows.append(evaluate_results(read, cfg, reader, truths, grid, kitti))
+                progress.advance(task)
     report.seconds = time.perf_counter() - start
 
     what = f"{cfg.data.name} {cfg.split}, {'uniform point reduction' if e.trim == 'uniform' else 'test layers'}"
+    if not models:
+        what = f"{cfg.data.name} {cfg.split}, result folders"
+    report.rows.sort(key=lambda r: (0, 0) if r.layers is None else (1, -r.layers))  # unaltered first, then by layers (stable)
     console.print(results_table(report.rows, classes, f"BEV AP at IoU {float(e.iou):g} (%), {what}"))
+    for r in report.rows:
+        notes = []
+        if r.missing_frames:
+            notes.append(f"{r.missing_frames} of {r.frames} frames without a result file (no detections)")
+        if r.outside:
+            notes.append(f"{r.outside} detections centred outside the search space left out")
+        if r.other_types:
+            notes.append(f"{r.other_types} detections of other types left out")
+        if notes:
+            console.print(f"{r.model} @ {r.layers or 'all'} layers ({r.checkpoint}): " + "; ".join(notes))
+    kitti_rows = [r for r in report.rows if r.kitti is not None]
+    for interp in ("r40", "r11") if kitti_rows else ():
+        console.print(kitti_table(kitti_rows, classes, interp))
     if report.camera_rows:
         for n in layers:
             sub = [r for r in report.camera_rows if r.layers == n]
@@ -313,6 +489,17 @@ def run(cfg: DictConfig) -> EvalReport:
     write_text_atomic(out / "eval.csv", _csv_text(report.rows, classes))
     if report.camera_rows:
         write_text_atomic(out / "eval_cameras.csv", _csv_text(report.camera_rows, classes))
+    if kitti_rows:
+        write_text_atomic(out / "eval_kitti.csv", _kitti_csv_text(kitti_rows, classes))
+        kfig = {r.model: {c: {} for c in (*classes, "mAP")} for r in kitti_rows if r.layers is not None}
+        for r in kitti_rows:
+            if r.layers is not None:
+                for c in classes:
+                    kfig[r.model][c][r.layers] = r.kitti["ap"][c]["moderate"]["r40"]
+                kfig[r.model]["mAP"][r.layers] = r.kitti["mean"]["moderate"]["r40"]
+        if kfig:
+            ap_by_layers(kfig, [*classes, "mAP"], out / "eval_kitti.png", title="KITTI BEV AP|R40, moderate, rotated boxes",
+                         xlabel="laser layers at test time")
     fig = figure_data(report.rows, classes)
     if fig:
         xlabel = "laser layers at test time" + (" (points kept as a share of the layers)" if e.trim == "uniform" else "")
@@ -320,5 +507,8 @@ def run(cfg: DictConfig) -> EvalReport:
     if compile_net:
         for name, t in zip(names, times):
             console.print(f"{name}: {t.summary('batch')}")
-    console.print(f"eval: {len(models)} model(s) x {len(layers)} layer count(s) in {report.seconds:.1f} s -> {out}")
+    done = f"{len(models)} model(s) x {len(layers)} layer count(s)" if models else ""
+    if folders:
+        done += (" and " if done else "") + f"{len(folders)} result folder(s)"
+    console.print(f"eval: {done} in {report.seconds:.1f} s -> {out}")
     return report
