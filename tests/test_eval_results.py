@@ -243,3 +243,11 @@ def test_real_kitti_labels_as_results_score_perfectly(kitti_root: Path, tmp_path
             n = k["num_gt"][c][d]
             # the devkit's 41 thresholds: n perfect detections reach recall point i/40 for i < n only
             assert (n == 0 and math.isnan(k["ap"][c][d]["r40"])) or k["ap"][c][d]["r40"] == pytest.approx(min(n - 1, 40) / 40), (c, d, n)
+
+
+def test_results_on_nuscenes_data_is_an_error(nuscenes_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    folder = tmp_path / "res"
+    folder.mkdir()
+    rc = _run("eval", tmp_path / "e", "data=nuscenes", f"data.root={nuscenes_root}", "split=val", f"results={folder}")
+    err = capsys.readouterr().err
+    assert rc == 2 and "KITTI-layout data" in err and "data=nuscenes" in err and "Traceback" not in err
