@@ -30,7 +30,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -72,7 +71,7 @@ class EvalRow:
     num_det: int
     frames: int
     points: int = 0  # points the model saw, all frames (after the field of view and the trim)
-    # results= rows: the KITTI BEV AP on rotated boxes (``KittiBEVResult.to_dict``), frames of the split
+    # results= rows: the KITTI BEV AP on rotated boxes (``kitti_summary``), frames of the split
     # without a result file (no detections), detections centred outside the search space and of other types
     kitti: dict[str, Any] | None = None
     missing_frames: int = 0
@@ -281,13 +280,11 @@ def evaluate_results(
         objs = read.objects.get(fid, [])
         props, n_other = detections_to_proposals(objs, t.calib, classes, reader.class_map, read.box_rule)
         other += n_other
-        inside = grid.inside(props.center) if len(props) else torch.zeros(0, dtype=torch.bool)
+        inside = grid.inside(props.center)
         outside += int((~inside).sum())
-        if not bool(inside.all()):
-            props = Proposals(props.center[inside], props.side[inside], props.score[inside], props.label[inside])
+        props = _take(props, inside)
         if topk is not None and len(props) > int(topk):
-            k = int(topk)
-            props = Proposals(props.center[:k], props.side[:k], props.score[:k], props.label[:k])
+            props = _take(props, slice(0, int(topk)))
         kept_dets += len(props)
         metric.update([props], [t.boxes], [t.dontcare], t.lidar_to_image[None])
         if kitti:
@@ -304,10 +301,16 @@ def evaluate_results(
     return row
 
 
+def _take(p: Proposals, index: Any) -> Proposals:
+    """The proposals ``index`` (a mask or a slice) selects, in their order."""
+    return Proposals(p.center[index], p.side[index], p.score[index], p.label[index])
+
+
 def kitti_summary(res: Any) -> dict[str, Any]:
     """A ``KittiBEVResult`` as the JSON of an ``EvalRow``: AP by class, difficulty and interpolation
     (fractions; NaN without ground truth), valid ground truths, the mean over classes, the IoU thresholds."""
-    diffs = ("easy", "moderate", "hard")
+    from ragno.kitti_bev import DIFFICULTIES as diffs
+
     return {
         "ap": {c: {d: {"r40": res.ap(c, d, "R40"), "r11": res.ap(c, d, "R11")} for d in diffs} for c in res.classes},
         "num_gt": {c: {d: int(res.num_gt[i, j]) for j, d in enumerate(diffs)} for i, c in enumerate(res.classes)},
