@@ -364,6 +364,13 @@ class KittiReader:
             out["label"] = d / "label_2" / f"{frame_id}.txt"
         return {k: str(v) for k, v in out.items()}
 
+    def labels(self, frame_id: str, calib: KittiCalib) -> tuple[list[KittiObject], Boxes, Tensor]:
+        """A labelled frame's label-file objects and, from them, its LiDAR ``Boxes`` and DontCare
+        regions (``objects_to_boxes`` with the reader's classes): no scan or image is read."""
+        objects = parse_label_file(self.files(frame_id)["label"])
+        boxes, dontcare = objects_to_boxes(objects, calib, self.classes, self.class_map)
+        return objects, boxes, dontcare
+
     def __getitem__(self, index: int) -> Sample:
         if not -len(self) <= index < len(self):
             raise IndexError(f"frame index {index} out of range for {len(self)} frames of {self.split_path}")
@@ -377,7 +384,7 @@ class KittiReader:
         except DataError as e:
             raise DataError(f"{files['velodyne']}: {e}") from None
         if self.has_labels:
-            boxes, dontcare = objects_to_boxes(parse_label_file(files["label"]), calib, self.classes, self.class_map)
+            _, boxes, dontcare = self.labels(frame_id, calib)
         else:
             boxes, dontcare = Boxes.empty(), torch.zeros(0, 4)
         info = FrameInfo(

@@ -113,7 +113,7 @@ def sample_upsampled(features: Tensor, size: tuple[int, int], pixels: Tensor, ba
     ix, wx = _axis_texels(cx(x0), cx(x1), x - x0, w)  # [V, 3]
     iy, wy = _axis_texels(cy(y0), cy(y1), y - y0, h)
     rows = ((batch_index[:, None, None] * h + iy[:, :, None]) * w + ix[:, None, :]).view(V, 9)
-    # Channels-last rows, contiguous: embedding_bag reads a strided table (the view of an NCHW map) ~15x slower.
+    # Channels-last rows, contiguous: embedding_bag reads a strided table (the view of an NCHW map) ~17x slower (5.6 vs 0.33 ms here).
     table = features.permute(0, 2, 3, 1).reshape(B * h * w, C).contiguous()
     return _WeightedRows.apply(table, rows, (wy[:, :, None] * wx[:, None, :]).view(V, 9))
 

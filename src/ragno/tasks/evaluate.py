@@ -39,10 +39,11 @@ from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.io import write_text_atomic
-from ragno.data.kitti import KittiReader, objects_to_boxes, parse_calib, parse_label_file
+from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
 from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
+from ragno.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
 from ragno.metrics import BEVAveragePrecision
 from ragno.models.decode import Proposals
 from ragno.module import boxes_on_grid
@@ -235,18 +236,18 @@ class FrameTruth:
     boxes: Any
     dontcare: Any
     lidar_to_image: Any
-    objects: list[Any]
+    objects: Any  # ``KittiFrameObjects`` of the label file (None without KITTI's measure)
 
 
-def frame_truths(reader: KittiReader, grid: BEVGrid) -> dict[str, FrameTruth]:
-    """Every frame's ``FrameTruth`` from its label and calibration files (no scan or image is read)."""
+def frame_truths(reader: KittiReader, grid: BEVGrid, kitti: bool) -> dict[str, FrameTruth]:
+    """Every frame's ``FrameTruth`` from its label and calibration files (no scan or image is read),
+    once for all result folders."""
     out: dict[str, FrameTruth] = {}
     for fid in reader.frame_ids:
-        files = reader.files(fid)
-        calib = parse_calib(files["calib"])
-        objects = parse_label_file(files["label"])
-        boxes, dontcare = objects_to_boxes(objects, calib, reader.classes, reader.class_map)
-        out[fid] = FrameTruth(calib, boxes_on_grid([boxes], grid)[0], dontcare, calib.lidar_to_image(reader.camera), objects)
+        calib = parse_calib(reader.files(fid)["calib"])
+        objects, boxes, dontcare = reader.labels(fid, calib)
+        kitti_objects = KittiFrameObjects.from_objects(objects) if kitti else None
+        out[fid] = FrameTruth(calib, boxes_on_grid([boxes], grid)[0], dontcare, calib.lidar_to_image(reader.camera), kitti_objects)
     return out
 
 
@@ -273,8 +274,6 @@ def evaluate_results(
     outside = other = 0
     kept_dets = 0
     gt_frames, det_frames = [], []
-    if kitti:
-        from ragno.kitti_bev import KittiFrameObjects
     for fid in reader.frame_ids:
         t = truths[fid]
         objs = read.objects.get(fid, [])
@@ -288,15 +287,13 @@ def evaluate_results(
         kept_dets += len(props)
         metric.update([props], [t.boxes], [t.dontcare], t.lidar_to_image[None])
         if kitti:
-            gt_frames.append(KittiFrameObjects.from_objects(t.objects))
+            gt_frames.append(t.objects)
             det_frames.append(KittiFrameObjects.from_objects(objs))
     row = _row(metric.compute_result(), read.folder.detector, read.folder.path, read.folder.layers, "results", "all",
                len(reader.frame_ids), 0)
     row.num_det = kept_dets
     row.missing_frames, row.outside, row.other_types = len(read.missing), outside, other
     if kitti:
-        from ragno.kitti_bev import kitti_bev_ap
-
         row.kitti = kitti_summary(kitti_bev_ap(gt_frames, det_frames, classes=classes))
     return row
 
@@ -309,12 +306,10 @@ def _take(p: Proposals, index: Any) -> Proposals:
 def kitti_summary(res: Any) -> dict[str, Any]:
     """A ``KittiBEVResult`` as the JSON of an ``EvalRow``: AP by class, difficulty and interpolation
     (fractions; NaN without ground truth), valid ground truths, the mean over classes, the IoU thresholds."""
-    from ragno.kitti_bev import DIFFICULTIES as diffs
-
     return {
-        "ap": {c: {d: {"r40": res.ap(c, d, "R40"), "r11": res.ap(c, d, "R11")} for d in diffs} for c in res.classes},
-        "num_gt": {c: {d: int(res.num_gt[i, j]) for j, d in enumerate(diffs)} for i, c in enumerate(res.classes)},
-        "mean": {d: {"r40": res.mean(d, "R40"), "r11": res.mean(d, "R11")} for d in diffs},
+        "ap": {c: {d: {"r40": res.ap(c, d, "R40"), "r11": res.ap(c, d, "R11")} for d in DIFFICULTIES} for c in res.classes},
+        "num_gt": {c: {d: int(res.num_gt[i, j]) for j, d in enumerate(DIFFICULTIES)} for i, c in enumerate(res.classes)},
+        "mean": {d: {"r40": res.mean(d, "R40"), "r11": res.mean(d, "R11")} for d in DIFFICULTIES},
         "min_overlap": dict(zip(res.classes, (float(v) for v in res.min_overlap))),
     }
 
@@ -457,7 +452,7 @@ def run(cfg: DictConfig) -> EvalReport:
         if folders:
             kitti = flag(e.get("kitti", True), "eval.kitti")
             grid = results_grid(cfg)
-            truths = frame_truths(reader, grid)
+            truths = frame_truths(reader, grid, kitti)
             task = progress.add_task("result folders", total=len(folders))
             for folder in folders:
                 read = read_folder(folder, reader.frame_ids, str(e.get("results_box", "auto")))
