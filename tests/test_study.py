@@ -118,6 +118,19 @@ def test_findings_are_judged_by_paired_differences_over_seeds() -> None:
     soft = findings({"merge": merge})[0]
     assert soft["finding"] == "softmax_beats_max" and soft["verdict"] == "holds"
     assert soft["effects"]["all"]["mean"] == pytest.approx(0.21 / 2)  # Pedestrian +0.21, Cyclist 0: the small classes' mean
+    merge["rows"] += [_row("Cam_few merge=softmax", 16, 0.5, k, ped=0.1) for k in range(3)]
+    merge["rows"] += [_row("Cam_few merge=max", 16, 0.5, k, ped=0.3 - 0.01 * k) for k in range(3)]
+    soft = {f["layers"]: f for f in findings({"merge": merge})}  # over all test layers (None), then at 16 and at 8
+    assert sorted(soft, key=str) == [16, 8, None] and soft[8]["verdict"] == "holds" and soft[16]["verdict"] == "does not hold"
+    assert soft[16]["effects"]["all"]["mean"] == pytest.approx(-0.19 / 2) and "at 16 test layers" in soft[16]["text"]
+    assert soft[None]["effects"]["all"]["mean"] == pytest.approx((0.21 - 0.19) / 4) and soft[None]["verdict"] == "inconclusive"
+    # The transfer set (unaltered clouds: layers None): _few vs _all per family, the same rule.
+    rows = [_row(m, None, v + 0.01 * k, k) for k in range(3) for m, v in (("PP_few", 0.4), ("PP_all", 0.3), ("Cam_few", 0.2))]
+    rows += [_row("Cam_all", None, 0.2 + 0.05 * (k - 1), k) for k in range(3)]
+    transfer = findings({"transfer": {"rows": rows, "classes": ["Car", "Pedestrian", "Cyclist"]}})
+    assert [f["finding"] for f in transfer] == ["few_beats_all_transfer"]
+    assert transfer[0]["effects"]["PP"]["verdict"] == "holds" and transfer[0]["effects"]["Cam"]["verdict"] == "inconclusive"
+    assert transfer[0]["verdict"] == "holds for 1 of 2 families, does not hold for 0"
 
 
 def test_tables_show_mean_and_std_over_seeds() -> None:

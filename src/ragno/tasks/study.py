@@ -445,6 +445,23 @@ def _fmt_effect(j: dict[str, Any]) -> str:
     return f"{100 * j['mean']:+.1f}{spread} (n = {j['n']}, {j['verdict']})"
 
 
+def _few_vs_all(rows: Sequence[dict], layers: int | None) -> tuple[dict[str, dict], str, str] | None:
+    """_few minus _all per family (PP, 3D, Cam3D, Cam) at ``layers``, judged: (effects, the overall verdict,
+    the per-family text); None when no family has both."""
+    effects = {}
+    for base in ("PP", "3D", "Cam3D", "Cam"):
+        d = _paired(_by_seed(rows, f"{base}_few", layers), _by_seed(rows, f"{base}_all", layers))
+        if d:
+            effects[base] = judge(d)
+    if not effects:
+        return None
+    held = sum(e["verdict"] == "holds" for e in effects.values())
+    failed = sum(e["verdict"] == "does not hold" for e in effects.values())
+    verdict = "holds" if held == len(effects) else "does not hold" if failed == len(effects) else (
+        f"holds for {held} of {len(effects)} families, does not hold for {failed}")
+    return effects, verdict, "; ".join(f"{b} {_fmt_effect(e)}" for b, e in effects.items())
+
+
 def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
     """The paper's findings judged over the seeds (``FINDING_RULE``), from the per-seed rows of ``eval_of``.
 
@@ -457,17 +474,9 @@ def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
         rows = pres["rows"]
         top = max((r["layers"] for r in rows if r["layers"] is not None), default=None)
         for low in _low_layers(rows):
-            effects = {}
-            for base in ("PP", "3D", "Cam3D", "Cam"):
-                d = _paired(_by_seed(rows, f"{base}_few", low), _by_seed(rows, f"{base}_all", low))
-                if d:
-                    effects[base] = judge(d)
-            if effects:
-                held = sum(e["verdict"] == "holds" for e in effects.values())
-                failed = sum(e["verdict"] == "does not hold" for e in effects.values())
-                verdict = "holds" if held == len(effects) else "does not hold" if failed == len(effects) else (
-                    f"holds for {held} of {len(effects)} families, does not hold for {failed}")
-                detail = "; ".join(f"{b} {_fmt_effect(e)}" for b, e in effects.items())
+            few = _few_vs_all(rows, low)
+            if few:
+                effects, verdict, detail = few
                 out.append({"finding": "few_beats_all", "layers": low, "verdict": verdict, "effects": effects,
                             "text": f"_few beats _all at {low} test layers (mAP of _few minus _all, points): {verdict} ({detail})"})
             models = sorted({r["model"].split(" ")[0] for r in rows})
@@ -490,19 +499,22 @@ def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
         small = [c for c in merge["classes"] if c != "Car"]
         layers = sorted({r["layers"] for r in rows if r["layers"] is not None})
 
-        def small_mean(tag: str) -> dict[int, float]:
+        def small_mean(tag: str, at: Sequence[int]) -> dict[int, float]:
             vals: dict[int, list[float]] = {}
             for r in rows:
-                if f"merge={tag}" in r["model"] and r["layers"] in layers:
+                if f"merge={tag}" in r["model"] and r["layers"] in at:
                     vals.setdefault(r.get("seed", 0), []).extend(r["ap"][c] for c in small)
             return {k: sum(v) / len(v) for k, v in vals.items() if v}
 
-        d = _paired(small_mean("softmax"), small_mean("max"))
-        if d:
-            j = judge(d)
-            out.append({"finding": "softmax_beats_max", "layers": None, "verdict": j["verdict"], "effects": {"all": j},
-                        "text": f"softmax beats max on the small classes ({', '.join(small)}; mean AP over the test layers, softmax "
-                                f"minus max, points): {_fmt_effect(j)}"})
+        # Over every test layer count, then at the reduced ones alone (16 and 8).
+        for at, where in [(layers, "mean AP over the test layers"), *(([L], f"at {L} test layers") for L in _low_layers(rows))]:
+            d = _paired(small_mean("softmax", at), small_mean("max", at))
+            if d:
+                j = judge(d)
+                out.append({"finding": "softmax_beats_max", "layers": None if at is layers else at[0], "verdict": j["verdict"],
+                            "effects": {"all": j},
+                            "text": f"softmax beats max on the small classes ({', '.join(small)}; {where}, softmax minus max, "
+                                    f"points): {_fmt_effect(j)}"})
     trim = evals.get("trim")
     if trim:
         rows = trim["rows"]
@@ -515,6 +527,14 @@ def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
                 out.append({"finding": "layers_beats_uniform", "layers": low, "verdict": j["verdict"], "effects": {"all": j},
                             "text": f"layer trimming beats uniform trimming at {low} test layers (mAP, layers minus uniform, "
                                     f"points): {_fmt_effect(j)}"})
+    transfer = evals.get("transfer")
+    if transfer:  # the same comparison on the other sensor's set (unaltered clouds: one row per model, layers None)
+        few = _few_vs_all(transfer["rows"], None)
+        if few:
+            effects, verdict, detail = few
+            out.append({"finding": "few_beats_all_transfer", "layers": None, "verdict": verdict, "effects": effects,
+                        "text": f"_few beats _all on the nuScenes-format set (another sensor, mAP of _few minus _all, points): "
+                                f"{verdict} ({detail})"})
     return out
 
 
