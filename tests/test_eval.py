@@ -61,6 +61,10 @@ def test_models_of_one_preset_are_told_apart_by_their_choices() -> None:
         "Cam_few fusion=none (3)",
     ]
     assert model_names([_fake("A", "0", trim="UniformTrim"), _fake("A", "1")]) == ["A trim=uniform", "A trim=layers"]
+    # Run directories that end alike (a study's runs/<run>/seed0): as far as they differ; or the tags given.
+    same = [_fake("3D_all", "runs/3d_all/seed0"), _fake("3D_all", "runs/3d_all_crop/seed0"), _fake("PP_all", "runs/pp_all/seed0")]
+    assert model_names(same) == ["3D_all (3d_all/seed0)", "3D_all (3d_all_crop/seed0)", "PP_all"]
+    assert model_names(same, ["3d_all", "3d_all_crop", "pp_all"]) == ["3D_all (3d_all)", "3D_all (3d_all_crop)", "PP_all"]
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path, tiny_checkpoint: Path) -> None:

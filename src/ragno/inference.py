@@ -12,6 +12,7 @@ test-time trim come from the command.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,9 +165,10 @@ def find_checkpoints(spec: Any, which: str = "last") -> list[Path]:
     return out
 
 
-def model_names(models: Sequence[TrainedModel]) -> list[str]:
+def model_names(models: Sequence[TrainedModel], tags: Sequence[str] | None = None) -> list[str]:
     """Names for tables: the preset, plus the choices that tell models of one preset apart,
-    plus the run directory if even those agree (e.g. ``Cam_few fusion=concat merge=max``)."""
+    plus, if even those agree, ``tags`` (one per model) or else the run directory as far as those
+    models' directories differ (e.g. ``Cam_few fusion=concat merge=max``, ``3D_all (a/seed0)``)."""
     names = [m.name for m in models]
     out = list(names)
     for name in set(names):
@@ -178,9 +180,12 @@ def model_names(models: Sequence[TrainedModel]) -> list[str]:
         for i, c in zip(same, choices):
             out[i] = " ".join([name, *(f"{g}={c[g]}" for g in differ)])
         labels = [out[i] for i in same]
-        for i in same:
-            if labels.count(out[i]) > 1:
-                out[i] = f"{out[i]} ({models[i].path.parent.parent.name})"
+        clash = [i for i in same if labels.count(out[i]) > 1]
+        runs = [models[i].path.parent.parent for i in clash]
+        common = Path(*os.path.commonprefix([r.parts for r in runs])) if runs else Path()
+        for i, r in zip(clash, runs):  # the run directory, as far as the clashing ones differ: a/seed0, b/seed0
+            tag = tags[i] if tags is not None else r.relative_to(common).as_posix() if r != common else r.name
+            out[i] = f"{out[i]} ({tag})"
     return out
 
 

@@ -15,6 +15,32 @@ from typing import Mapping, Sequence
 Curve = Mapping[int, float]
 
 
+def _family(name: str) -> str | None:
+    """``X`` of a preset name ``X_all`` / ``X_few`` (its first word), else None."""
+    first = name.split(" ")[0]
+    return first[:-4] if first.endswith(("_all", "_few")) else None
+
+
+def line_styles(models: Sequence[str]) -> list[tuple[str, str, str]]:
+    """(colour, line style, marker) per model. Where ``X_all`` and ``X_few`` are each drawn once (the
+    paper's presets), the family ``X`` has one colour and marker, ``_all`` dashed and ``_few`` solid, so a
+    pair reads as one; every other model its own colour and marker, solid."""
+    colors = [f"C{i}" for i in range(10)]
+    markers = ["o", "s", "^", "D", "v", "P", "X", "*"]
+    first = [m.split(" ")[0] for m in models]
+    paired = {f for f in map(_family, models) if f and first.count(f + "_all") == 1 and first.count(f + "_few") == 1}
+    out, keys = [], []
+    for m in models:
+        fam = _family(m)
+        key = fam if fam in paired else m
+        if key not in keys:
+            keys.append(key)
+        k = keys.index(key)
+        dashed = fam in paired and m.split(" ")[0].endswith("_all")
+        out.append((colors[k % len(colors)], "--" if dashed else "-", markers[k % len(markers)]))
+    return out
+
+
 def ap_by_layers(
     results: Mapping[str, Mapping[str, Curve]],
     panels: Sequence[str],
@@ -46,7 +72,7 @@ def ap_by_layers(
     cols = min(n, 2) if n <= 4 else 3
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.9 * rows), squeeze=False)
-    styles = ["-o", "-s", "-^", "-D", "-v", "-P", "-X", "-*"]
+    styles = line_styles(list(results))
     all_layers = sorted({k for per_model in results.values() for curve in per_model.values() for k in curve})
     for i, panel in enumerate(panels):
         ax = axes[i // cols][i % cols]
@@ -54,7 +80,8 @@ def ap_by_layers(
             curve = per_model.get(panel, {})
             xs = sorted(curve)
             ys = [100.0 * curve[x] for x in xs]
-            (line,) = ax.plot(xs, ys, styles[j % len(styles)], label=model, markersize=4, linewidth=1.5)
+            color, dash, marker = styles[j]
+            (line,) = ax.plot(xs, ys, color=color, linestyle=dash, marker=marker, label=model, markersize=4, linewidth=1.5)
             half = (bands or {}).get(model, {}).get(panel, {})
             if half and any(half.get(x, 0.0) > 0 for x in xs):
                 w = [100.0 * half.get(x, 0.0) for x in xs]

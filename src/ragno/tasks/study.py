@@ -195,8 +195,9 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Pat
             configs[p] = checkpoint_config(torch.load(p, map_location="cpu", weights_only=False), p)
         conf = configs[p]
         models.append(TrainedModel(module=None, cfg=conf, path=p, name=str(conf.get("preset", p.stem))))
-    # Names from the runs' own overrides, not the seed (model_names would also tell seeds apart).
-    names = dict(zip(runs, model_names(models)))
+    # Names from the runs' own overrides, not the seed; runs that no component choice tells apart (3d_all and
+    # 3d_all_crop: label_crop) by the study's run name, not the seed directory.
+    names = dict(zip(runs, model_names(models, runs)))
     which = {str(_last_ckpt(out, r, k).resolve()): (r, k) for r in runs for k in seeds}
 
     def cut(rows: Sequence[dict]) -> list[dict]:
@@ -687,10 +688,12 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     env = f"RAGNO_REAL_DATA={Path(str(s.real.root))} " if real is not None else ""
     parts += ["", "## Commands and run times", "", "```", f"{env}ragno study study={s.name} out={cfg.out} report={cfg.report}", "```", "",
               "| step | minutes | command |", "|---|---|---|"]
+    out_abs = str(Path(str(cfg.out)).expanduser().resolve())
     for st in steps:
         t = times.get(f"{st.kind}/{st.name}")
         mins = f"{t['seconds'] / 60:.1f}" if t else "-"
-        parts.append(f"| {st.kind} {st.name} | {mins} | `{st.command}` |")
+        command = st.command.replace(out_abs, str(cfg.out))  # the out folder as the command above gives it
+        parts.append(f"| {st.kind} {st.name} | {mins} | `{command}` |")
     total = sum(t["seconds"] for t in times.values())
     parts += ["", f"Total: {total / 60:.1f} min.", ""]
     path = report / "README.md"
