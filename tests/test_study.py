@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_module
 
 from ragno.cli import main
 from ragno.data.errors import DataError
-from ragno.tasks.study import aggregate, findings, judge, markdown_table, plan
+from ragno.tasks.study import aggregate, findings, findings_table, judge, markdown_table, plan
 
 
 def _cfg(*overrides: str):
@@ -111,6 +111,9 @@ def test_findings_are_judged_by_paired_differences_over_seeds() -> None:
     assert few["verdict"] == "holds for 1 of 2 families, does not hold for 0"
     assert few["effects"]["Cam"]["mean"] == pytest.approx((0.10 + 0.11 + 0.09) / 3)
     assert "Cam +10.0 ± 1.0 (n = 3, holds)" in few["text"]
+    table = findings_table(found)
+    assert "| _few beats _all (mAP, _few minus _all) | 8 | Cam | +10.0 ± 1.0 | 3 | holds |" in table
+    assert "| _few beats _all (mAP, _few minus _all) | 8 | all 2 | | | **holds for 1 of 2 families, does not hold for 0** |" in table
     image = next(f for f in found if f["finding"] == "image_loses_least")  # Cam loses 10-22, 3D 20-25 points
     assert image["verdict"] == "holds" and "from 64 to 8 layers" in image["text"]
     merge = {"rows": [_row("Cam_few merge=softmax", 8, 0.5, k, ped=0.4 + 0.01 * k) for k in range(3)]

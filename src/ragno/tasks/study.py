@@ -539,6 +539,30 @@ def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
     return out
 
 
+FINDING_NAMES = {
+    "few_beats_all": "_few beats _all (mAP, _few minus _all)",
+    "image_loses_least": "the image-based models lose the least (the others' mAP loss from the most layers minus theirs)",
+    "softmax_beats_max": "softmax beats max on the small classes (their AP, softmax minus max)",
+    "layers_beats_uniform": "layer trimming beats uniform trimming (mAP, layers minus uniform)",
+    "few_beats_all_transfer": "_few beats _all on the nuScenes-format set (mAP, _few minus _all)",
+}
+
+
+def findings_table(found: Sequence[dict[str, Any]]) -> list[str]:
+    """The judged findings as one markdown table: a row per finding, test layers and family (the
+    per-family findings also get a row with their overall verdict), effect in points as mean ± std."""
+    lines = ["| finding | test layers | family | effect (points) | n | verdict |", "|---|---|---|---|---|---|"]
+    for f in found:
+        name = FINDING_NAMES.get(f["finding"], f["finding"])
+        layers = str(f["layers"]) if f["layers"] is not None else "unaltered" if f["finding"].endswith("transfer") else "mean over all"
+        for fam, j in f["effects"].items():
+            effect = "-" if j["n"] == 0 else f"{100 * j['mean']:+.1f}" + (f" ± {100 * j['std']:.1f}" if j["n"] > 1 else "")
+            lines.append(f"| {name} | {layers} | {'-' if fam == 'all' else fam} | {effect} | {j['n']} | {j['verdict']} |")
+        if len(f["effects"]) > 1:
+            lines.append(f"| {name} | {layers} | all {len(f['effects'])} | | | **{f['verdict']}** |")
+    return lines
+
+
 def runs_table(steps: Sequence[Step], times: dict[str, Any]) -> list[str]:
     """The report's table of the trainings as they ran, one row per run over its seeds: the scale read from
     its resolved config (``.hydra/config.yaml``), its seeds, final validation mAP (``metrics.json``: mean ±
@@ -680,7 +704,7 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     parts += real_section(cfg, steps)
     found = findings(evals)
     parts += ["## The paper's findings, judged over the seeds", "", FINDING_RULE, ""]
-    parts += [f"- {f['text']}" for f in found] or ["- (no evaluation yet)"]
+    parts += findings_table(found) if found else ["- (no evaluation yet)"]
     discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None
     if discussion is not None and discussion.is_file():
         parts += ["", "## Discussion", "", discussion.read_text().strip(), ""]
