@@ -31,19 +31,19 @@ def survival(root: str, split: str, layers: int, frames: int) -> None:
     objects, kept = 0, [0, 0]
     for i in range(n):
         full = FovFilter()(reader[i])
+        b = full.boxes
+        real = b.label >= 0
+        centre, size = b.center[real], b.size[real]
+        half = torch.sqrt(size[:, 0] ** 2 + size[:, 1] ** 2)[:, None, None] / 2
+        objects += int(real.sum())
         for k, s in enumerate((full, EvenLayers(layers)(full))):
             p = s.points
             p = p[(p[:, 0] >= 0) & (p[:, 0] < 50) & (p[:, 1] >= -25) & (p[:, 1] < 25)]
             for c in CELLS:
                 ij = torch.floor(p[:, :2] / c).long()
                 occupied[c][k] += torch.unique(ij[:, 0] * 1_000_000 + ij[:, 1]).numel()
-            b = full.boxes
-            real = b.label >= 0
-            centre, size = b.center[real], b.size[real]
-            half = torch.sqrt(size[:, 0] ** 2 + size[:, 1] ** 2)[:, None, None] / 2
             inside = ((p[None, :, :2] - centre[:, None, :2]).abs() <= half).all(-1)
             inside &= (p[None, :, 2] - centre[:, None, 2]).abs() <= size[:, None, 2] / 2
-            objects += int(real.sum()) if k == 0 else 0
             kept[k] += int((inside.sum(1) >= 3).sum())
     print(f"{root} ({split}, {n} frames)")
     for c, (a, b) in occupied.items():

@@ -30,13 +30,13 @@ def line_styles(models: Sequence[str]) -> list[tuple[str, str, str]]:
     first = [m.split(" ")[0] for m in models]
     paired = {f for f in map(_family, models) if f and first.count(f + "_all") == 1 and first.count(f + "_few") == 1}
     out, keys = [], []
-    for m in models:
+    for m, f in zip(models, first):
         fam = _family(m)
         key = fam if fam in paired else m
         if key not in keys:
             keys.append(key)
         k = keys.index(key)
-        dashed = fam in paired and m.split(" ")[0].endswith("_all")
+        dashed = fam in paired and f.endswith("_all")
         out.append((colors[k % len(colors)], "--" if dashed else "-", markers[k % len(markers)]))
     return out
 

@@ -439,11 +439,15 @@ def _low_layers(rows: Sequence[dict]) -> list[int]:
     return low or counts[:1]
 
 
-def _fmt_effect(j: dict[str, Any]) -> str:
+def _effect(j: dict[str, Any]) -> str:
+    """A judged difference in points: ``+m ± s`` (one seed: ``+m``; none: "-")."""
     if j["n"] == 0:
-        return "not measured"
-    spread = f" ± {100 * j['std']:.1f}" if j["n"] > 1 else ""
-    return f"{100 * j['mean']:+.1f}{spread} (n = {j['n']}, {j['verdict']})"
+        return "-"
+    return f"{100 * j['mean']:+.1f}" + (f" ± {100 * j['std']:.1f}" if j["n"] > 1 else "")
+
+
+def _fmt_effect(j: dict[str, Any]) -> str:
+    return "not measured" if j["n"] == 0 else f"{_effect(j)} (n = {j['n']}, {j['verdict']})"
 
 
 def _few_vs_all(rows: Sequence[dict], layers: int | None) -> tuple[dict[str, dict], str, str] | None:
@@ -556,8 +560,7 @@ def findings_table(found: Sequence[dict[str, Any]]) -> list[str]:
         name = FINDING_NAMES.get(f["finding"], f["finding"])
         layers = str(f["layers"]) if f["layers"] is not None else "unaltered" if f["finding"].endswith("transfer") else "mean over all"
         for fam, j in f["effects"].items():
-            effect = "-" if j["n"] == 0 else f"{100 * j['mean']:+.1f}" + (f" ± {100 * j['std']:.1f}" if j["n"] > 1 else "")
-            lines.append(f"| {name} | {layers} | {'-' if fam == 'all' else fam} | {effect} | {j['n']} | {j['verdict']} |")
+            lines.append(f"| {name} | {layers} | {'-' if fam == 'all' else fam} | {_effect(j)} | {j['n']} | {j['verdict']} |")
         if len(f["effects"]) > 1:
             lines.append(f"| {name} | {layers} | all {len(f['effects'])} | | | **{f['verdict']}** |")
     return lines
