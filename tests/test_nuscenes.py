@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -107,9 +108,9 @@ FAKE_BOXES = [
 CATEGORIES = sorted({b[1] for b in FAKE_BOXES})
 
 
-def _write_fake(root: Path, attribute: bool = True) -> Path:
-    """Two one-keyframe scenes (day, night), cameras CAM_FRONT and CAM_FRONT_LEFT. The car moves
-    1 m forward between the LiDAR and the camera timestamps."""
+def _write_fake(root: Path, attribute: bool = True, keyframes: int = 1) -> Path:
+    """Two scenes (day, night) of ``keyframes`` identical keyframes each, cameras CAM_FRONT and
+    CAM_FRONT_LEFT. The car moves 1 m forward between the LiDAR and the camera timestamps."""
     v = root / "v1.0-mini"
     v.mkdir(parents=True)
     tables: dict[str, list[dict[str, Any]]] = {n: [] for n in (
@@ -125,33 +126,38 @@ def _write_fake(root: Path, attribute: bool = True) -> Path:
         tables["category"].append({"token": f"c_{c}", "name": c, "description": ""})
     image = np.full((48, 64, 3), 90, dtype=np.uint8)
     for scene, desc in (("scene-day", "Parked cars, pedestrian"), ("scene-night", "NIGHT, rain")):
-        st = f"sample_{scene}"
-        tables["scene"].append({"token": scene, "name": scene, "description": desc, "first_sample_token": st})
-        tables["sample"].append({"token": st, "timestamp": 1000, "scene_token": scene, "prev": "", "next": ""})
-        for ch in ("LIDAR_TOP", "CAM_FRONT", "CAM_FRONT_LEFT"):
-            name = f"samples/{ch}/{scene}_{ch}." + ("pcd.bin" if ch[0] == "L" else "jpg")
-            (root / name).parent.mkdir(parents=True, exist_ok=True)
-            if ch[0] == "L":
-                FAKE_POINTS.tofile(root / name)
-            else:
-                cv2.imwrite(str(root / name), image)
-            sd = f"sd_{scene}_{ch}"
-            shift = 0.0 if ch[0] == "L" else 1.0
-            tables["ego_pose"].append({"token": sd, "timestamp": 1000, "rotation": Q_EGO,
-                                       "translation": [100.0, 50.0 + shift, 0.0]})
-            tables["sample_data"].append({
-                "token": sd, "sample_token": st, "ego_pose_token": sd, "calibrated_sensor_token": f"cs_{ch}",
-                "timestamp": 1000, "fileformat": "pcd" if ch[0] == "L" else "jpg", "is_key_frame": True,
-                "height": 0 if ch[0] == "L" else 48, "width": 0 if ch[0] == "L" else 64, "filename": name,
-                "prev": "", "next": "",
-            })  # fmt: skip
-        for tok, cat, c, wlh, yaw, attrs, n in FAKE_BOXES:
-            tables["instance"].append({"token": f"i_{scene}_{tok}", "category_token": f"c_{cat}"})
-            tables["sample_annotation"].append({
-                "token": f"{scene}_{tok}", "sample_token": st, "instance_token": f"i_{scene}_{tok}",
-                "attribute_tokens": attrs, "translation": _to_global(*c), "size": list(wlh),
-                "rotation": _yaw_q(yaw + 90), "num_lidar_pts": n,
-            })  # fmt: skip
+        tables["scene"].append({"token": scene, "name": scene, "description": desc,
+                                "first_sample_token": f"sample_{scene}"})
+        # keyframe k at timestamp 1000 + k; the table lists them last first (the reader sorts by time)
+        for k in reversed(range(keyframes)):
+            kf = scene + (f"_{k}" if k else "")  # keyframe 0 keeps the one-keyframe fake's names
+            st = f"sample_{kf}"
+            tables["sample"].append({"token": st, "timestamp": 1000 + k, "scene_token": scene, "prev": "", "next": ""})
+            for ch in ("LIDAR_TOP", "CAM_FRONT", "CAM_FRONT_LEFT"):
+                name = f"samples/{ch}/{kf}_{ch}." + ("pcd.bin" if ch[0] == "L" else "jpg")
+                (root / name).parent.mkdir(parents=True, exist_ok=True)
+                if ch[0] == "L":
+                    FAKE_POINTS.tofile(root / name)
+                else:
+                    cv2.imwrite(str(root / name), image)
+                sd = f"sd_{kf}_{ch}"
+                shift = 0.0 if ch[0] == "L" else 1.0
+                tables["ego_pose"].append({"token": sd, "timestamp": 1000 + k, "rotation": Q_EGO,
+                                           "translation": [100.0, 50.0 + shift, 0.0]})
+                tables["sample_data"].append({
+                    "token": sd, "sample_token": st, "ego_pose_token": sd, "calibrated_sensor_token": f"cs_{ch}",
+                    "timestamp": 1000 + k, "fileformat": "pcd" if ch[0] == "L" else "jpg", "is_key_frame": True,
+                    "height": 0 if ch[0] == "L" else 48, "width": 0 if ch[0] == "L" else 64, "filename": name,
+                    "prev": "", "next": "",
+                })  # fmt: skip
+            for tok, cat, c, wlh, yaw, attrs, n in FAKE_BOXES:
+                key = f"{kf}_{tok}"
+                tables["instance"].append({"token": f"i_{key}", "category_token": f"c_{cat}"})
+                tables["sample_annotation"].append({
+                    "token": key, "sample_token": st, "instance_token": f"i_{key}",
+                    "attribute_tokens": attrs, "translation": _to_global(*c), "size": list(wlh),
+                    "rotation": _yaw_q(yaw + 90), "num_lidar_pts": n,
+                })  # fmt: skip
     if attribute:
         tables["attribute"] = [{"token": "a_rider", "name": "cycle.with_rider"},
                                {"token": "a_norider", "name": "cycle.without_rider"}]
@@ -263,6 +269,45 @@ def test_night_scene_filtered_and_scene_choice(fake: Path) -> None:
     assert len(NuScenesReader(fake, scenes=["scene-night"], cameras=CAMS)) == 0
     with pytest.raises(DataError, match="scene-0001"):
         NuScenesReader(fake, scenes=["scene-0001"])
+
+
+def test_splits_inside_a_scene_by_keyframe_range_and_token(tmp_path: Path) -> None:
+    root = _write_fake(tmp_path / "nuscenes", keyframes=5)
+    ids = lambda sel, **kw: [f.split("/")[0] for f in NuScenesReader(root, cameras=("CAM_FRONT",), scenes=sel, **kw).frame_ids]
+    day = [f"sample_scene-day{'_' + str(k) if k else ''}" for k in range(5)]
+    assert ids(None) == day  # time order, whatever the table's order
+    assert ids(["scene-day:0-2"]) == day[:3]
+    assert ids("scene-day:3-") == day[3:]
+    assert ids(["scene-day:4", "scene-day:1"]) == [day[1], day[4]]  # keyframe order, not entry order
+    # the two splits of a scene are disjoint and cover it
+    train, val = ids(["scene-day:0-2"]), ids(["scene-day:3-4"])
+    assert not set(train) & set(val) and sorted(train + val) == sorted(day)
+    # a token (32 hexadecimal digits) selects its keyframe, in its scene's place
+    tables = root / "v1.0-mini"
+    token = "0123456789abcdef0123456789abcdef"
+    for name in ("sample", "sample_data", "sample_annotation"):
+        text = (tables / f"{name}.json").read_text().replace('"sample_scene-day_2"', f'"{token}"')
+        (tables / f"{name}.json").write_text(text)
+    assert ids([token]) == [token]
+    assert ids(f"scene-day:0-1,{token}") == [day[0], day[1], token]
+    # the boxes of a selected keyframe come with it
+    assert len(NuScenesReader(root, cameras=("CAM_FRONT",), scenes="scene-day:4")[0].boxes) > 0
+    # night scenes stay out unless day_only is off
+    assert ids(["scene-night:0-1"]) == [] and len(ids(["scene-night:0-1"], day_only=False)) == 2
+
+
+@pytest.mark.parametrize(("entry", "message"), [
+    ("scene-day:0-9", "reaches past the scene's 5 keyframes"),
+    ("scene-day:3-1", "ends before it starts"),
+    ("scene-day:a-b", "FIRST-LAST"),
+    (":0-2", "scene name"),
+    ("ffffffffffffffffffffffffffffffff", "sample token ffff"),
+    ("scene-0001:0-2", "scene-0001"),
+])
+def test_bad_split_entry_names_it(tmp_path: Path, entry: str, message: str) -> None:
+    root = _write_fake(tmp_path / "nuscenes", keyframes=5)
+    with pytest.raises(DataError, match=re.escape(message)):
+        NuScenesReader(root, cameras=("CAM_FRONT",), scenes=[entry])
 
 
 @pytest.mark.parametrize("table", ["scene", "sample", "sample_data", "calibrated_sensor", "sensor", "ego_pose",

@@ -32,8 +32,9 @@ def split_label(split: str) -> str:
 
 def split_value(cfg: DictConfig, split: str) -> Any:
     """What the reader gets for ``split``: its ``data.splits`` entry ("train", "val", "test"); for a
-    dataset whose reader reads ImageSets files (``data.any_split: true``: KITTI and the synthetic
-    KITTI-format data) any other ImageSets name ("trainval", the paper's lists) or split-file path as is.
+    dataset with ``data.any_split: true`` any other value as is: KITTI and the synthetic KITTI-format
+    data read it as an ImageSets name ("trainval", the paper's lists) or a split-file path, nuScenes as
+    comma-separated scenes, keyframe ranges or sample tokens (``scene-0523:30-39``).
 
     Raises:
         DataError: a split the dataset cannot have, naming its entries.

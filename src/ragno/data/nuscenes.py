@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -93,6 +94,71 @@ def category_class(category: str, attributes: Sequence[str] | None) -> str | Non
     if category == "vehicle.bicycle" and attributes is not None and RIDER_ATTRIBUTE in attributes:
         return "Cyclist"
     return None
+
+
+_TOKEN = re.compile(r"[0-9a-f]{32}")
+_RANGE = re.compile(r"(\d+)(?:-(\d*))?")
+
+
+@dataclass(frozen=True)
+class KeyframeSelection:
+    """One entry of a nuScenes split (``data.splits.NAME`` or ``split=``): a whole scene, a range of a
+    scene's keyframes, or one keyframe by its sample token.
+
+    Attributes:
+        scene (str | None): scene name ("scene-0523"); None for a sample token.
+        first, last (int | None): keyframe indices in the scene, 0 = its first keyframe in time,
+            inclusive; ``last`` None = to the scene's end; both None = the whole scene.
+        token (str | None): a sample token (32 hexadecimal digits).
+    """
+
+    scene: str | None = None
+    first: int | None = None
+    last: int | None = None
+    token: str | None = None
+
+    @classmethod
+    def parse(cls, entry: str) -> "KeyframeSelection":
+        """``scene-0523`` | ``scene-0523:0-29`` (keyframes 0 to 29) | ``scene-0523:30-`` (30 to the end) |
+        ``scene-0523:7`` (keyframe 7) | a sample token.
+
+        Raises:
+            DataError: an empty entry, a malformed range or one whose end lies before its start.
+        """
+        entry = str(entry).strip()
+        if _TOKEN.fullmatch(entry):
+            return cls(token=entry)
+        name, sep, span = entry.rpartition(":")
+        if not sep:
+            name, span = entry, ""
+        if not name:
+            raise DataError(f"nuScenes split entry {entry!r}: give a scene name, scene:FIRST-LAST or a sample token")
+        if not span:
+            return cls(scene=name)
+        m = _RANGE.fullmatch(span)
+        if m is None:
+            raise DataError(
+                f"nuScenes split entry {entry!r}: the keyframe range must read FIRST-LAST, FIRST- or K "
+                "(0-based, inclusive), e.g. scene-0523:0-29"
+            )
+        first = int(m.group(1))
+        last = first if m.group(2) is None else (int(m.group(2)) if m.group(2) else None)
+        if last is not None and last < first:
+            raise DataError(f"nuScenes split entry {entry!r}: the range ends before it starts")
+        return cls(scene=name, first=first, last=last)
+
+    def keeps(self, index: int) -> bool:
+        """Whether keyframe ``index`` of its scene is selected (scene entries only)."""
+        lo = 0 if self.first is None else self.first
+        return index >= lo and (self.last is None or index <= self.last)
+
+
+def parse_selection(spec: str | Sequence[str] | None) -> list[KeyframeSelection] | None:
+    """A split's entries: None (every scene), a list of entries, or one string of comma-separated ones."""
+    if spec is None:
+        return None
+    items = spec.split(",") if isinstance(spec, str) else [str(e) for e in spec]
+    return [KeyframeSelection.parse(e) for e in items if str(e).strip()]
 
 
 def camera_frame(lidar_to_ego: Tensor, camera_to_ego: Tensor) -> Tensor:
@@ -216,7 +282,11 @@ class NuScenesReader:
         version: table folder name ("v1.0-mini", "v1.0-trainval").
         cameras: camera channels; each keyframe gives one sample per camera, in this order.
         day_only: keep scenes whose description does not contain "night" (case-insensitive).
-        scenes: scene names to keep (default all); combined with ``day_only``.
+        scenes: what to keep (default every scene), combined with ``day_only``: a list of entries (or one
+            string of comma-separated entries), each a scene name (``scene-0523``), a range of a scene's
+            keyframes in time order, 0-based and inclusive (``scene-0523:0-29``, ``scene-0523:30-``), or a
+            sample token (``KeyframeSelection``). Splits inside one scene: train ``[scene-0523:0-29]``,
+            val ``[scene-0523:30-39]``.
         classes: detection classes in label order, a subset of ("Car", "Pedestrian", "Cyclist");
             boxes of the others become ``IGNORE``.
         min_lidar_points: drop annotations with fewer ``num_lidar_pts`` (counted in ``box_counts``).
@@ -239,7 +309,7 @@ class NuScenesReader:
         version: str = "v1.0-mini",
         cameras: Sequence[str] = DEFAULT_CAMERAS,
         day_only: bool = True,
-        scenes: Sequence[str] | None = None,
+        scenes: str | Sequence[str] | None = None,
         classes: Sequence[str] = ("Car", "Pedestrian", "Cyclist"),
         min_lidar_points: int = 0,
     ) -> None:
@@ -264,12 +334,16 @@ class NuScenesReader:
         p = {n: folder / f"{n}.json" for n in (*t, "attribute")}
 
         scene = _index(t["scene"], p["scene"], ("name", "description"))
-        chosen = self._choose_scenes(scene, p["scene"], day_only, scenes)
         samples = _index(t["sample"], p["sample"], ("timestamp", "scene_token"))
+        selection = parse_selection(scenes)
+        names = self._scene_names(selection, scene, samples, p)
+        chosen = self._choose_scenes(scene, p["scene"], day_only, names)
         keyframes = sorted(
             (s for s in samples.values() if s["scene_token"] in chosen),
             key=lambda s: (chosen[s["scene_token"]], s["timestamp"]),
         )
+        if selection is not None:
+            keyframes = self._select_keyframes(keyframes, selection, scene, p["sample"])
         self._views = self._resolve_views(t, p, {s["token"] for s in keyframes})
         self._keyframes = [s["token"] for s in keyframes]
         for tok in self._keyframes:
@@ -281,6 +355,54 @@ class NuScenesReader:
         self.has_labels = len(t["sample_annotation"]) > 0
         self.box_counts: dict[str, int] = {"few_lidar_points": 0, "unknown_rider": 0}
         self._load_annotations(t, p, attribute, set(self._keyframes), min_lidar_points)
+
+    @staticmethod
+    def _scene_names(
+        selection: list[KeyframeSelection] | None, scene: dict[str, dict[str, Any]],
+        samples: dict[str, dict[str, Any]], p: dict[str, Path],
+    ) -> list[str] | None:
+        """The scene names a selection draws from (a token's scene included); None for every scene."""
+        if selection is None:
+            return None
+        names = []
+        for sel in selection:
+            if sel.token is None:
+                names.append(sel.scene)
+                continue
+            rec = samples.get(sel.token)
+            if rec is None:
+                raise DataError(f"scenes: sample token {sel.token} is not in {p['sample']}")
+            names.append(_lookup(scene, rec["scene_token"], p["scene"], f"sample {sel.token}")["name"])
+        return names
+
+    @staticmethod
+    def _select_keyframes(
+        keyframes: list[dict[str, Any]], selection: list[KeyframeSelection], scene: dict[str, dict[str, Any]], path: Path
+    ) -> list[dict[str, Any]]:
+        """The keyframes (scene order, then time) that some entry of ``selection`` keeps.
+
+        Raises:
+            DataError: a range past its scene's last keyframe (naming the scene's count).
+        """
+        index: dict[str, int] = {}
+        per_scene: dict[str, int] = {}
+        for s in keyframes:
+            name = scene[s["scene_token"]]["name"]
+            index[s["token"]] = per_scene.get(name, 0)
+            per_scene[name] = index[s["token"]] + 1
+        for sel in selection:
+            n = per_scene.get(sel.scene or "", 0)
+            if sel.scene is not None and sel.first is not None and n and max(sel.first, sel.last or 0) >= n:
+                raise DataError(
+                    f"scenes: {sel.scene}:{sel.first}-{'' if sel.last is None else sel.last} reaches past the scene's "
+                    f"{n} keyframes (0-{n - 1}) in {path}"
+                )
+        tokens = {sel.token for sel in selection if sel.token is not None}
+        return [
+            s for s in keyframes
+            if s["token"] in tokens
+            or any(sel.scene == scene[s["scene_token"]]["name"] and sel.keeps(index[s["token"]]) for sel in selection)
+        ]  # fmt: skip
 
     @staticmethod
     def _choose_scenes(

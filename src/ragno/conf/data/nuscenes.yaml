@@ -7,9 +7,13 @@ num_layers: 32         # HDL-32E
 cameras: [CAM_FRONT, CAM_FRONT_LEFT, CAM_FRONT_RIGHT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]
 day_only: true         # scenes whose description mentions "night" are left out
 classes: [Car, Pedestrian, Cyclist]
-# scene names per split; null = every scene of the version
+# What each split holds; null = every (day) scene of the version. An entry is a scene name, a range of a
+# scene's keyframes (0-based, inclusive, in time order) or a sample token (ragno.data.nuscenes.KeyframeSelection):
+#   data.splits.train=[scene-0523:0-29] data.splits.val=[scene-0523:30-39]     (two splits inside one scene)
+#   split=scene-0523:30-39 (eval, predict, diagnose: any such entries, comma-separated, as the split itself)
 splits: {train: null, val: null, test: null}
 split_arg: scenes
+any_split: true       # split= may also be entries as above
 reader:
   _target_: ragno.data.nuscenes.NuScenesReader
   _partial_: true
