@@ -107,26 +107,17 @@ def build_network(cfg: DictConfig) -> nn.Module:
 
 def build_module(cfg: DictConfig) -> RPNModule:
     """The LightningModule of a composed ``train`` config."""
-    from ragno.metrics import BEVAveragePrecision
-
     classes = tuple(cfg.data.classes)
     network = build_network(cfg)
     loss = instantiate(cfg.loss)
     _check_loss(network, loss, cfg)
     if isinstance(loss, RPNLoss):  # the loss compares sides in the code the regression head uses
         loss.size = str(cfg.net.get("size", "linear"))
-    module = RPNModule(
-        network,
-        grid_from_config(cfg),
-        loss=loss,
-        metric=lambda: BEVAveragePrecision(classes=classes),
-        classes=classes,
-        top_k=int(cfg.top_k),
-        lr=float(cfg.optim.lr),
-        weight_decay=float(cfg.optim.weight_decay),
-        one_cycle=bool(cfg.optim.one_cycle),
-        pct_start=float(cfg.optim.pct_start),
-    )
+    frozen = _frozen(cfg)
+    try:
+        module = _rpn_module(cfg, network, loss, classes, frozen)
+    except ValueError as e:  # a freeze= name the network does not have
+        raise DataError(f"freeze={list(frozen)}: {e}") from None
     optim = cfg.optim
     schedule = optim.get("schedule")
     if schedule is not None and str(schedule) not in SCHEDULES:
@@ -139,6 +130,33 @@ def build_module(cfg: DictConfig) -> RPNModule:
         raise DataError(f"optim.step_epochs must be >= 1 and optim.gamma in (0, 1], got {module.step_epochs}, {module.gamma}")
     module.run_config = OmegaConf.to_container(cfg, resolve=True)
     return module
+
+
+def _rpn_module(cfg: DictConfig, network: nn.Module, loss: nn.Module, classes: tuple[str, ...], frozen: tuple[str, ...]) -> RPNModule:
+    from ragno.metrics import BEVAveragePrecision
+
+    return RPNModule(
+        network,
+        grid_from_config(cfg),
+        loss=loss,
+        metric=lambda: BEVAveragePrecision(classes=classes),
+        classes=classes,
+        top_k=int(cfg.top_k),
+        lr=float(cfg.optim.lr),
+        weight_decay=float(cfg.optim.weight_decay),
+        one_cycle=bool(cfg.optim.one_cycle),
+        pct_start=float(cfg.optim.pct_start),
+        frozen=frozen,
+    )
+
+
+def _frozen(cfg: DictConfig) -> tuple[str, ...]:
+    """``freeze``: the components that do not train (a list, or null / [] for none)."""
+    value = cfg.get("freeze")
+    if value is None:
+        return ()
+    items = [value] if isinstance(value, str) else list(value)
+    return tuple(str(v) for v in items)
 
 
 def _check_loss(network: nn.Module, loss: nn.Module, cfg: DictConfig) -> None:

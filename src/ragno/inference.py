@@ -90,6 +90,65 @@ def checkpoint_config(ckpt: dict, path: Path) -> DictConfig:
     raise DataError(f"{path}: the checkpoint has no ragno config and no .hydra/config.yaml was found in its run directory")
 
 
+def read_checkpoint(path: Path, option: str = "ckpt") -> dict:
+    """The contents of a Lightning checkpoint file (on the CPU).
+
+    Raises:
+        DataError: missing or unreadable file, or not a Lightning checkpoint, naming ``option=path``.
+    """
+    if not path.is_file():
+        raise DataError(f"{option}={path}: no such checkpoint file")
+    try:
+        # A Lightning checkpoint holds loop and callback states besides tensors: not weights-only.
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling error is a bad file for the user
+        raise DataError(f"{option}={path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise DataError(f"{option}={path}: not a Lightning checkpoint (no state_dict)")
+    return ckpt
+
+
+def init_weights(network: torch.nn.Module, spec: Any) -> Path:
+    """Load the network weights of another run into ``network`` (``ragno train init=...``): fine-tuning.
+
+    Only the network's tensors are taken (``model.*`` of the checkpoint's state_dict, e.g. the EMA
+    average's where the run kept one); the optimiser, schedule, epoch and step start afresh.
+
+    Args:
+        network: the network the new config builds (``RPNModule.model``).
+        spec: a checkpoint file or a run directory (its ``checkpoints/last.ckpt``).
+
+    Returns:
+        The checkpoint file read.
+
+    Raises:
+        DataError: no single checkpoint, or tensors that do not match the network: the first
+            mismatched ones named with both shapes, and the missing / unexpected names.
+    """
+    paths = find_checkpoints(spec, "last")
+    if len(paths) != 1:
+        raise DataError(
+            f"init={spec}: names {len(paths)} checkpoints ({', '.join(map(str, paths[:2]))}, ...); give one file or one run directory"
+        )
+    path = paths[0]
+    state = read_checkpoint(path, "init")["state_dict"]
+    theirs = {k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")}
+    ours = network.state_dict()
+    shape = lambda t: "x".join(map(str, t.shape)) or "scalar"  # noqa: E731
+    wrong = [f"{k} is {shape(theirs[k])} there, {shape(v)} here" for k, v in ours.items() if k in theirs and theirs[k].shape != v.shape]
+    missing = [k for k in ours if k not in theirs]
+    extra = [k for k in theirs if k not in ours]
+    if wrong or missing or extra:
+        def some(items: list[str], n: int = 2) -> str:
+            return "; ".join(items[:n]) + (f" (+{len(items) - n} more)" if len(items) > n else "")
+
+        parts = [f"{some(wrong)}" if wrong else "", f"not there: {some(missing, 3)}" if missing else "",
+                 f"not here: {some(extra, 3)}" if extra else ""]
+        raise DataError(f"init={path}: its network does not match this config's: {'; '.join(p for p in parts if p)}")
+    network.load_state_dict(theirs)
+    return path
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedModel:
     """Rebuild the network of a ``ragno train`` checkpoint and load its weights.
 
@@ -100,15 +159,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
     from ragno.build import build_module
 
     path = Path(str(path)).expanduser()
-    if not path.is_file():
-        raise DataError(f"ckpt={path}: no such checkpoint file")
-    try:
-        # A Lightning checkpoint holds loop and callback states besides tensors: not weights-only.
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling error is a bad file for the user
-        raise DataError(f"ckpt={path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-        raise DataError(f"ckpt={path}: not a Lightning checkpoint (no state_dict)")
+    ckpt = read_checkpoint(path)
     cfg = checkpoint_config(ckpt, path)
     try:
         module = build_module(cfg)

@@ -33,15 +33,20 @@ def boxes_on_grid(boxes: Sequence[Boxes], grid: BEVGrid) -> list[Boxes]:
     return out
 
 
+def model_components(model: nn.Module) -> dict[str, list[nn.Parameter]]:
+    """The parameters of each component of ``model``: ``model.grad_components()`` when it has it
+    (R-AGNO-RPN: image_branch, encoder, fusion, bev_core, cls_head, reg_head), else its direct children."""
+    if callable(getattr(model, "grad_components", None)):
+        return dict(model.grad_components())
+    return {name: list(child.parameters()) for name, child in model.named_children()}
+
+
 def component_grad_norms(model: nn.Module) -> dict[str, torch.Tensor]:
     """L2 norm of the gradients of each component of ``model`` that has any, and ``total`` over all
     (0-dim tensors, float32). Components: ``model.grad_components()`` (name -> parameters) when the
     model has it (R-AGNO-RPN: image_branch, encoder, fusion, bev_core, cls_head, reg_head), else its
     direct children; components without gradients (frozen, unused) are left out."""
-    if callable(getattr(model, "grad_components", None)):
-        parts = dict(model.grad_components())
-    else:
-        parts = {name: list(child.parameters()) for name, child in model.named_children()}
+    parts = model_components(model)
     out: dict[str, torch.Tensor] = {}
     squares = []
     for name, params in parts.items():
@@ -81,6 +86,12 @@ class RPNModule(L.LightningModule):
         weight_decay: Adam's weight decay.
         one_cycle: use the one-cycle schedule (else a constant learning rate).
         pct_start: fraction of the steps spent warming up.
+        frozen: components of ``model`` (``model_components``) that do not train: their parameters get
+            no gradient and their batch norms keep the running statistics they have (eval mode), as when
+            fine-tuning the heads of a pretrained network.
+
+    Raises:
+        ValueError: a ``frozen`` name that is not a component of ``model`` (naming the components).
     """
 
     def __init__(
@@ -95,6 +106,7 @@ class RPNModule(L.LightningModule):
         weight_decay: float = 0.0,
         one_cycle: bool = True,
         pct_start: float = 0.3,
+        frozen: Sequence[str] = (),
     ) -> None:
         super().__init__()
         self.model = model
@@ -107,9 +119,41 @@ class RPNModule(L.LightningModule):
         self.weight_decay = float(weight_decay)
         self.one_cycle = bool(one_cycle)
         self.pct_start = float(pct_start)
+        self.frozen = tuple(frozen)
+        self._frozen_norms = self._freeze(self.frozen)
         #: The resolved run config (a plain dict), saved in every checkpoint so that ``ragno eval``
         #: and ``ragno predict`` rebuild the network from the checkpoint alone (``ragno.inference``).
         self.run_config: dict | None = None
+
+    def _freeze(self, names: Sequence[str]) -> list[nn.Module]:
+        """Stop the gradients of the named components; returns their batch norms (kept in eval mode)."""
+        parts = model_components(self.model)
+        unknown = [n for n in names if n not in parts]
+        if unknown:
+            raise ValueError(f"{unknown[0]!r} is not a component of this network (its components: {', '.join(parts)})")
+        for name in names:
+            for p in parts[name]:
+                p.requires_grad_(False)
+        modules = dict(self.model.named_modules())
+        norms = []
+        for name, m in modules.items():
+            if not isinstance(m, nn.modules.batchnorm._BatchNorm):
+                continue
+            # a norm without affine parameters belongs to the nearest enclosing module that has parameters
+            owner = m
+            while not list(owner.parameters()) and name:
+                name = name.rpartition(".")[0]
+                owner = modules[name]
+            params = list(owner.parameters())
+            if params and not any(p.requires_grad for p in params):
+                norms.append(m.eval())  # now: Lightning keeps each module's mode as it finds it
+        return norms
+
+    def train(self, mode: bool = True) -> "RPNModule":
+        super().train(mode)
+        for m in self._frozen_norms:  # a frozen component keeps its batch statistics
+            m.eval()
+        return self
 
     def forward(self, batch: Batch):
         return self.model(batch)
@@ -182,7 +226,8 @@ class RPNModule(L.LightningModule):
         follows ``one_cycle``): "one_cycle" (max lr ``lr``, stepped every batch), "constant", or "step"
         (PointPillars': ``lr`` times ``gamma`` every ``step_epochs`` epochs, stepped every epoch).
         """
-        opt = torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        trainable = [p for p in self.parameters() if p.requires_grad]  # frozen components are left out
+        opt = torch.optim.Adam(trainable, lr=self.lr, weight_decay=self.weight_decay)
         schedule = getattr(self, "schedule", None) or ("one_cycle" if self.one_cycle else "constant")
         if schedule == "constant":
             return opt

@@ -52,6 +52,11 @@ label_crop: true      # train on the paper's 256 x 256 label crops (augment stag
 top_k: 20             # proposals per sample (KITTI 20, nuScenes 40)
 seed: 0
 objective: val/mAP    # the final metric that `ragno train` returns to Hydra: what a sweeper (search=recipe) maximises
+init: null            # fine-tune: start the network from this run's weights (a checkpoint file or a run directory,
+                      # its checkpoints/last.ckpt); optimiser, schedule and epochs start afresh. The config must build
+                      # the same network (the same preset and scale); a tensor that differs stops the run, naming it
+freeze: []            # components that do not train (their batch norms keep their statistics): image_branch, encoder,
+                      # fusion, bev_core, cls_head, reg_head (R-AGNO-RPN); PointPillars: encoder, backbone, cls_head, box_head
 ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);
                       # `last`: this run dir's checkpoints/last.ckpt (with hydra.run.dir=<the run's dir>)
 checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)

@@ -1,5 +1,9 @@
 """``ragno train``: fit a preset on a dataset; checkpoints, logs and a metrics JSON in the run directory.
 
+Fine-tuning: ``init=PATH`` (a checkpoint file or a run directory) starts the network from another run's
+weights, with a fresh optimiser, schedule and epoch count; ``freeze=[image_branch,encoder]`` keeps
+components fixed. Resuming such a run (``ckpt_path=last``) takes everything from its own checkpoint.
+
 Resume: ``ckpt_path=PATH`` continues a run exactly (global step, optimiser, LR scheduler, loops);
 ``ckpt_path=last hydra.run.dir=DIR`` continues the run in DIR from ``DIR/checkpoints/last.ckpt``
 (a fresh start when there is none yet, so the same command can be re-issued after a kill).
@@ -259,6 +263,11 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     trainer = make_trainer(cfg, out, [*callbacks, *step_times])  # first: a Trainer option Lightning refuses stops before any data is read
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
+    if cfg.get("init") is not None and ckpt_path is None:  # a resumed run has its own weights
+        from ragno.inference import init_weights
+
+        source = init_weights(module.model, cfg.init)
+        log.info("init=%s: the network starts from its weights (fresh optimiser, schedule and epochs)", source)
     prepare_network(module.model, channels_last=channels_last, compile=compile_net)
     with relaunchable_argv():
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
