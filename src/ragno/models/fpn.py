@@ -17,6 +17,10 @@ Decisions:
 * The top-down 1x1 convolutions are linear (the paper names no activation after them).
 * A ReLU sits between the head's 3x3 and 1x1 convolutions: without it the two convolutions would be
   one linear 3x3 convolution (CenterNet's heads have the same ReLU).
+* The residual blocks' strided 1x1 projection is computed as the stride-1 1x1 convolution of every
+  stride-th pixel (``Strided1x1``): the same numbers, and it avoids oneDNN's strided 1x1 backward on
+  channels-last inputs with fewer than 16 input channels, which writes past its workspace on AVX-512
+  CPUs (oneDNN issue 6035: a segmentation fault at width 8, seen on an AMD EPYC here).
 * Convolutions of the Base and the ResNet stages use torchvision's ResNet initialisation (Kaiming
   normal, fan out): each is followed by a BatchNorm, so its scale does not matter.
 * The top-down 1x1 convolutions are variance-preserving (Kaiming normal, fan in, gain 1: torchvision's
@@ -36,6 +40,18 @@ from torch import Tensor, nn
 from ragno.models.merge import Merge, MergeFn
 
 
+class Strided1x1(nn.Conv2d):
+    """A 1x1 convolution of stride ``step`` (no padding) as a stride-1 one on ``x[..., ::step, ::step]``:
+    the same output and parameters as ``nn.Conv2d(c_in, c_out, 1, step)`` (module docstring)."""
+
+    def __init__(self, c_in: int, c_out: int, step: int, bias: bool = False) -> None:
+        super().__init__(c_in, c_out, 1, 1, bias=bias)
+        self.step = int(step)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return super().forward(x[:, :, :: self.step, :: self.step] if self.step > 1 else x)
+
+
 class BasicBlock(nn.Module):
     """ResNet18's residual block: two 3x3 convolutions with BatchNorm; a 1x1 projection when shape changes.
 
@@ -52,7 +68,7 @@ class BasicBlock(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.downsample: nn.Module | None = None
         if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), nn.BatchNorm2d(c_out))
+            self.downsample = nn.Sequential(Strided1x1(c_in, c_out, stride), nn.BatchNorm2d(c_out))
 
     def forward(self, x: Tensor) -> Tensor:
         identity = x if self.downsample is None else self.downsample(x)
