@@ -23,7 +23,7 @@ from ragno.data.kitti import (
     parse_calib,
     parse_label_file,
 )
-from ragno.geometry import box_corners, points_in_boxes, project
+from ragno.geometry import box_corners, project
 from ragno.structures import IGNORE
 
 from factories import is_full_scan, laser_rows_error, load_scan, write_camera_view_kitti, write_split_file
@@ -409,12 +409,14 @@ def test_every_real_frame_loads(kitti_root, tmp_path):
     """Plausible laser rows: a full scan (``factories.is_full_scan``) more than 50,000 points (an
     HDL-64E sweep is 64 lasers x ~2,000 azimuth steps, ~130,000 returns less the sky) in exactly
     64 rows; a camera-view crop, the rows of the lasers the camera sees (``laser_rows_error``).
-    Each label's projected 3D box matches its 2D box (measured IoU >= 0.80 on the six sample frames:
-    0.98-0.995 for vehicles and Misc, 0.80-0.88 for the two pedestrians, whose tight 2D boxes are
-    smaller than their cuboid's outline); unoccluded cars within 40 m hold LiDAR points (measured
-    67-674); on a crop only those at least half inside the image (truncation < 0.5), as a crop keeps
-    only the points that project into the image."""
-    n_frames = n_boxes = n_cars = 0
+    A label's projected 3D box and its 2D box describe one object: they overlap (IoU > 0.3; a box in
+    the wrong frame or camera overlaps nothing), and over the folder most match closely (median IoU
+    >= 0.7). KITTI's 2D boxes were drawn by people, so a close match is not promised for each box
+    (measured 0.80-0.995 on the six sample frames; a tight pedestrian box is smaller than its cuboid's
+    outline). Whether near cars hold LiDAR points is a property of a folder, not of each frame (a dark
+    car may return no echo): test_real_data.py::check_kitti_folder."""
+    n_frames = n_boxes = 0
+    ious = []
     for reader in real_readers(kitti_root, tmp_path):
         for i in range(len(reader)):
             s = reader[i]
@@ -437,15 +439,11 @@ def test_every_real_frame_loads(kitti_root, tmp_path):
             rect = torch.cat([uv.amin(1), uv.amax(1)], 1).clamp(min=0)
             rect = torch.minimum(rect, torch.tensor([w, h, w, h], dtype=rect.dtype))
             iou = _iou(rect[front], b.box2d[front])
-            assert (iou >= 0.7).all(), (where, b.names, iou)
+            assert (iou > 0.3).all(), (where, b.names, iou)
+            ious.append(iou)
             n_boxes += int(front.sum())
-            near_car = (b.label == 0) & (b.occluded == 0) & (b.center[:, :2].norm(dim=1) < 40)
-            if not full:
-                near_car &= b.truncated < 0.5
-            inside = points_in_boxes(s.points, b.center[near_car], b.size[near_car], b.yaw[near_car]).sum(1)
-            assert (inside >= 10).all(), (where, inside)
-            n_cars += int(near_car.sum())
     assert n_frames > 0 and n_boxes > 0
+    assert torch.cat(ious).median() >= 0.7, f"median IoU of projected and labelled 2D boxes over {n_boxes} boxes"
 
 
 def real_full_scan_frames(kitti_root: Path) -> list[tuple[str, str]]:
