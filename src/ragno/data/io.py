@@ -81,3 +81,8 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     tmp.write_text(text)
     tmp.replace(path)
     return path
+
+
+def file_stem(frame_id: str) -> str:
+    """A file name for a frame id (nuScenes ids ``<token>/<CAM>`` hold a slash)."""
+    return frame_id.replace("/", "_")

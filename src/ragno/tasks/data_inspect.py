@@ -18,6 +18,7 @@ from ragno.data.build import (
     grid_from_config,
 )
 from ragno.data.errors import DataError
+from ragno.data.io import file_stem
 from ragno.data.pipeline import sample_generator
 from ragno.data.trim import EvenLayers
 from ragno.structures import IGNORE
@@ -88,7 +89,7 @@ def inspect_frames(cfg: DictConfig) -> list[FrameReport]:
             )
         )
         if out is not None:
-            name = raw.info.frame_id.replace("/", "_")
+            name = file_stem(raw.info.frame_id)
             write_png(out / f"{name}.png", inspect_picture(s, vox, grid, classes))
     return reports
 

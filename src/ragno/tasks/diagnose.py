@@ -24,6 +24,7 @@ from rich.table import Table
 from ragno.console import wide_console
 from ragno.data.build import build_targets, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
+from ragno.data.io import file_stem
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset
 from ragno.diagnostics import SCALES, object_records, records_as_dicts, summarise
@@ -160,7 +161,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if drawn < int(cfg.pictures):
             with torch.no_grad():
                 pred = torch.sigmoid(net(batch_dev).heatmap[0].float()).cpu()
-            frame = batch.infos[0].frame_id
+            frame = file_stem(batch.infos[0].frame_id)
             img = heatmap_picture(batch.heatmap[0], pred, batch.boxes[0], props[0], model.grid, classes, frame)
             pictures.mkdir(parents=True, exist_ok=True)
             tmp = pictures / f"{frame}.tmp.png"

@@ -27,7 +27,7 @@ from rich.table import Table
 from ragno.console import wide_console
 from ragno.data.build import build_reader, build_voxelizer, eval_stages, split_label, split_value
 from ragno.data.errors import DataError
-from ragno.data.io import write_text_atomic
+from ragno.data.io import file_stem, write_text_atomic
 from ragno.data.kitti import KittiObject
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
@@ -118,11 +118,6 @@ def layers_description(layers: int | None, trim: str) -> str:
     if layers is None or trim == "none":
         return "all layers"
     return f"{layers} layers" if trim == "layers" else f"points of {layers} layers (uniform)"
-
-
-def file_stem(frame_id: str) -> str:
-    """A file name for a frame id (nuScenes ids ``<token>/<CAM>`` hold a slash)."""
-    return frame_id.replace("/", "_")
 
 
 def keep_scores(props: Proposals, min_score: float) -> Proposals:
