@@ -434,7 +434,7 @@ def run(cfg: DictConfig) -> EvalReport:
     _check_classes(models, classes)
     names = model_names(models)
     layers = resolve_layers(OmegaConf.to_object(e.layers) if isinstance(e.layers, ListConfig) else e.layers, int(cfg.data.num_layers))
-    per_camera = str(cfg.data.name) == "nuscenes" if str(e.per_camera) == "auto" else bool(e.per_camera)
+    per_camera = str(cfg.data.name) in ("nuscenes", "synthetic_nuscenes") if str(e.per_camera) == "auto" else bool(e.per_camera)
     reader = labelled_reader(cfg)
     if folders and not isinstance(reader, KittiReader):
         raise DataError(
