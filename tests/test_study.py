@@ -195,3 +195,46 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     assert main(args) == 0
     assert time.perf_counter() - start < 30  # nothing redone
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes
+
+
+def test_real_study_plan_trains_three_ways_and_fine_tunes_from_the_same_seed(tmp_path: Path) -> None:
+    """study=real: zero-shot (simulated nuScenes), real only (keyframes 0-29) and fine-tuned (init= the
+    zero-shot run of the same seed) for six presets over three seeds; each arm scored on its own data."""
+    steps = plan(_cfg("study=real", f"out={tmp_path}", f"study.scene={tmp_path / 'scene'}"))
+    train = {s.name: s for s in steps if s.kind == "train"}
+    assert len(train) == 6 * 3 * 3
+    sim, real, ft = (train["3d_few_sim/seed1"].args, train["3d_few_real/seed1"].args, train["3d_few_ft/seed1"].args)
+    assert "data=synthetic_nuscenes" in sim and f"data.root={tmp_path / 'data' / 'synthetic'}" in sim
+    for args in (real, ft):
+        assert "data=nuscenes" in args and f"data.root={tmp_path / 'scene'}" in args
+        assert "data.splits.train=[scene-0523:0-29]" in args and "data.splits.val=[scene-0523:30-39]" in args
+        assert "scale=cpu" in args and "seed=1" in args
+    assert f"init={tmp_path / 'runs' / '3d_few_sim' / 'seed1'}" in ft and not any(a.startswith("init=") for a in real)
+    names = [s.name for s in steps]
+    assert names.index("3d_few_sim/seed1") < names.index("3d_few_ft/seed1")  # the pretraining comes first
+    evals = {s.name: s for s in steps if s.kind == "eval"}
+    assert set(evals) == {"zero_shot", "real_only+fine_tuned"}  # the same data and options: one ragno eval
+    assert "data.splits.val=[scene-0523:30-39]" in evals["real_only+fine_tuned"].args
+    assert not any(a.startswith("data.splits") for a in evals["zero_shot"].args)  # all 40 keyframes
+    assert not any(s.kind == "synth" for s in steps)  # no transfer set
+
+
+def test_study_runs_refuse_an_init_that_comes_later(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match=r"study.runs.a.init=b: no run of that name defined before it"):
+        plan(_cfg("study=tiny", f"out={tmp_path}", "study.real.root=null", "+study.runs.a={overrides:['model=3d_all'],init:b}",
+                  "+study.runs.b=['model=3d_all']"))
+
+
+def test_comparisons_judge_named_run_differences_over_seeds() -> None:
+    from ragno.tasks.study import comparisons
+
+    cfg = _cfg("study=tiny", "+study.compare={ft:{text:'fine-tuned beats real only',a:[x_ft],b:[x_real],layers:[8],key:Car}}")
+    rows = []
+    for k, (a, b) in enumerate([(0.6, 0.4), (0.62, 0.41), (0.58, 0.43)]):
+        rows += [{**_row("X", 8, 0.0, k), "run": "x_ft", "ap": {"Car": a}}, {**_row("X", 8, 0.0, k), "run": "x_real", "ap": {"Car": b}}]
+    found = comparisons(cfg, {"real": {"rows": rows}})
+    assert len(found) == 1 and found[0]["verdict"] == "holds" and found[0]["layers"] == 8
+    assert found[0]["effects"]["x_ft - x_real"]["mean"] == pytest.approx((0.2 + 0.21 + 0.15) / 3)
+    flipped = comparisons(_cfg("study=tiny", "+study.compare={ft:{a:[x_real],b:[x_ft],layers:[8],key:Car}}"), {"real": {"rows": rows}})
+    assert flipped[0]["verdict"] == "does not hold"
+    assert comparisons(_cfg("study=tiny", "+study.compare={ft:{a:[x_ft],b:[x_real],layers:[4],key:Car}}"), {"real": {"rows": rows}}) == []

@@ -104,8 +104,11 @@ def plan(cfg: DictConfig) -> list[Step]:
         data.append(f"data.root={out / 'data' / 'synthetic'}")
     steps: list[Step] = []
 
-    t = s.transfer
-    if t.get("root"):  # a real nuScenes-format folder: nothing to make
+    t = s.get("transfer")
+    nus = None
+    if t is None:  # no transfer set (a study whose evaluations name their own data)
+        pass
+    elif t.get("root"):  # a real nuScenes-format folder: nothing to make
         nus = Path(str(t.root)).expanduser().resolve()
         if not nus.is_dir():
             raise DataError(f"study.transfer.root={t.root}: no such folder (a nuScenes root with {t.get('version', 'v1.0-mini')}/)")
@@ -119,15 +122,16 @@ def plan(cfg: DictConfig) -> list[Step]:
             nus, lambda: (nus / "ragno_synth.json").is_file() and json.loads((nus / "ragno_synth.json").read_text()).get("complete", False),
         ))
 
-    runs = OmegaConf.to_container(s.runs, resolve=True)
+    runs = run_specs(cfg)
     seeds = seeds_of(cfg)
     for seed in seeds:  # every run of one seed before the next seed: a study stopped early has whole seeds
-        for name, overrides in runs.items():
+        for name, spec in runs.items():
             d = run_dir(out, name, seed)
+            init = [f"init={run_dir(out, spec.init, seed)}"] if spec.init else []
             steps.append(Step(
                 f"{name}/seed{seed}", "train",
-                ["train", *data, *_list(s.train), *map(str, overrides), f"seed={seed}", f"hydra.run.dir={d}", "ckpt_path=last",
-                 "trainer.enable_progress_bar=false"],
+                ["train", *(spec.data if spec.data is not None else data), *_list(s.train), *spec.overrides, *init,
+                 f"seed={seed}", f"hydra.run.dir={d}", "ckpt_path=last", "trainer.enable_progress_bar=false"],
                 d, (lambda d=d: (d / "metrics.json").is_file()),
             ))
 
@@ -135,7 +139,11 @@ def plan(cfg: DictConfig) -> list[Step]:
         ckpts = [_last_ckpt(out, r, k) for r in ev_runs for k in seeds]
         d = out / "evals" / name
         if ev.get("transfer"):
+            if nus is None:
+                raise DataError(f"study.evals.{name}: transfer=true but the study has no transfer set (study.transfer)")
             where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
+        elif ev.get("data") is not None:
+            where = [str(v) for v in ev["data"]]
         else:
             where = data
         steps.append(Step(
@@ -148,6 +156,38 @@ def plan(cfg: DictConfig) -> list[Step]:
         st.log = st.out.parent / f"{st.out.name}.log" if st.kind != "synth" else out / "data" / "nuscenes.log"
     return steps
 
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One entry of ``study.runs``: the overrides that make the run, the data it trains on (None: the
+    study's ``data``) and the run whose checkpoint of the same seed it starts from (``init=``: fine-tuning)."""
+
+    overrides: list[str]
+    data: list[str] | None = None
+    init: str | None = None
+
+
+def run_specs(cfg: DictConfig) -> dict[str, RunSpec]:
+    """``study.runs``: name -> a list of overrides, or {overrides, data, init}.
+
+    Raises:
+        DataError: an entry of another form, or an ``init`` that names no run defined before it.
+    """
+    out: dict[str, RunSpec] = {}
+    for name, value in OmegaConf.to_container(cfg.study.runs, resolve=True).items():
+        if isinstance(value, list):
+            out[name] = RunSpec([str(v) for v in value])
+            continue
+        if not isinstance(value, dict) or set(value) - {"overrides", "data", "init"}:
+            raise DataError(f"study.runs.{name}: a list of overrides, or a mapping of overrides, data and init")
+        init = value.get("init")
+        if init is not None and init not in out:
+            raise DataError(f"study.runs.{name}.init={init}: no run of that name defined before it (runs start from earlier ones)")
+        data = value.get("data")
+        out[name] = RunSpec([str(v) for v in value.get("overrides") or []], None if data is None else [str(v) for v in data],
+                            None if init is None else str(init))
+    return out
 
 
 def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
@@ -164,7 +204,7 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
         unknown = [r for r in ev["runs"] if r not in runs]
         if unknown:
             raise DataError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
-        key = (bool(ev.get("transfer")), tuple(map(str, ev.get("overrides", []))))
+        key = (bool(ev.get("transfer")), tuple(map(str, ev.get("data") or [])), tuple(map(str, ev.get("overrides", []))))
         members, union, _ = groups.setdefault(key, ([], [], ev))
         members.append(name)
         union += [r for r in ev["runs"] if r not in union]
@@ -543,6 +583,45 @@ def findings(evals: dict[str, dict]) -> list[dict[str, Any]]:
     return out
 
 
+def comparisons(cfg: DictConfig, evals: dict[str, dict]) -> list[dict[str, Any]]:
+    """``study.compare``: named differences between two runs judged over the seeds (``FINDING_RULE``).
+
+    Each entry: ``a`` and ``b`` (runs; or lists of runs, compared pairwise, e.g. one per family), ``layers``
+    (test layer counts, null for unaltered clouds) and ``key`` ("mAP" or a class), ``text`` (what a
+    positive difference means). A run's rows are those of the evaluation that scores it.
+    Returns entries as ``findings`` does ({"finding", "layers", "text", "verdict", "effects"}).
+    """
+    rows_of: dict[str, list[dict]] = {}
+    for ev in evals.values():
+        for r in ev["rows"]:
+            rows_of.setdefault(r["run"], []).append(r)
+    found = []
+    node = cfg.study.get("compare")
+    for name, c in (OmegaConf.to_container(node, resolve=True) if node is not None else {}).items():
+        a_runs, b_runs = _values(c["a"]), _values(c["b"])
+        key = str(c.get("key", "mAP"))
+        for layers in _values(c.get("layers")):
+            effects = {}
+            for a, b in zip(a_runs, b_runs):
+                def by_seed(run: str) -> dict[int, float]:
+                    return {r["seed"]: (r["mAP"] if key == "mAP" else r["ap"][key]) for r in rows_of.get(run, [])
+                            if r["layers"] == layers}
+                d = _paired(by_seed(a), by_seed(b))
+                if d:
+                    effects[f"{a} - {b}"] = judge(d)
+            if not effects:
+                continue
+            held = sum(e["verdict"] == "holds" for e in effects.values())
+            failed = sum(e["verdict"] == "does not hold" for e in effects.values())
+            verdict = next(iter(effects.values()))["verdict"] if len(effects) == 1 else (
+                "holds" if held == len(effects) else "does not hold" if failed == len(effects)
+                else f"holds for {held} of {len(effects)}, does not hold for {failed}")
+            FINDING_NAMES.setdefault(str(name), str(c.get("text", name)))
+            found.append({"finding": str(name), "layers": layers, "verdict": verdict, "effects": effects,
+                          "text": f"{c.get('text', name)} ({key}, at {layers or 'all'} layers): {verdict}"})
+    return found
+
+
 FINDING_NAMES = {
     "few_beats_all": "_few beats _all (mAP, _few minus _all)",
     "image_loses_least": "the image-based models lose the least (the others' mAP loss from the most layers minus theirs)",
@@ -672,8 +751,11 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         "evaluation files of this run; the commands reproduce them.", "",
         "## Scale and data", "",
         f"- training overrides of every run: `{' '.join(_list(s.train))}`",
-        f"- KITTI-format data (train and val): `{' '.join(_list(s.data))}`",
-        f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}",
+        f"- data of every run (train and val) unless said below: `{' '.join(_list(s.data))}`",
+        *([f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}"]
+          if s.get("transfer") is not None else []),
+        *[f"- run `{n}` trains on `{' '.join(r.data)}`" + (f", starting from run `{r.init}` (init=)" if r.init else "")
+          for n, r in run_specs(cfg).items() if r.data is not None],
         f"- seeds: {seeds_of(cfg)} (every run trained once with each; every table cell is mean ± std over them, n seeds; "
         "every figure draws the mean with a band of ± one std)",
         f"- versions: {_versions()}", "",
@@ -705,7 +787,7 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
             ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}", bands=bands)
             parts += [f"![{title}]({name}.png)", ""]
     parts += real_section(cfg, steps)
-    found = findings(evals)
+    found = findings(evals) + comparisons(cfg, evals)
     parts += ["## The paper's findings, judged over the seeds", "", FINDING_RULE, ""]
     parts += findings_table(found) if found else ["- (no evaluation yet)"]
     discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None
