@@ -42,6 +42,22 @@ def test_focal_on_2x2_map() -> None:
     assert loss.item() == pytest.approx(1.889890, abs=1e-5)
 
 
+def test_focal_ignores_negatives_in_ignore_cells_only() -> None:
+    """An ignored cell drops its negative term; the positive cell counts even when marked."""
+    ignore = torch.tensor([[[False, True], [False, False]]])  # the cell of logit 1, target 0.5
+    loss, n = focal_loss(LOGITS, TARGET, ignore=ignore)
+    dropped = -((1 - 0.5) ** 4 * _sig(1.0) ** 2 * math.log(1 - _sig(1.0)))
+    assert n.item() == 1.0 and loss.item() == pytest.approx(_focal_by_hand() - dropped, rel=1e-6)
+    every = torch.ones(1, 2, 2, dtype=torch.bool)
+    loss_all, _ = focal_loss(LOGITS, TARGET, ignore=every)
+    assert loss_all.item() == pytest.approx(-(1 - _sig(0.0)) ** 2 * math.log(_sig(0.0)), rel=1e-6)  # the positive alone
+    # the RPN loss passes the batch's mask on
+    pred = RPNOutput(heatmap=LOGITS, regression=torch.zeros(1, 3, 2, 2))
+    b = _batch(TARGET, torch.zeros(1, 3, 2, 2), torch.zeros(1, 2, 2, dtype=torch.bool))
+    b.ignore = ignore
+    assert RPNLoss()(pred, b).cls.item() == pytest.approx(loss.item(), rel=1e-6)
+
+
 def test_smooth_l1_at_positive_cells() -> None:
     pred = torch.zeros(1, 3, 2, 2)
     target = torch.zeros(1, 3, 2, 2)

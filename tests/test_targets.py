@@ -116,6 +116,29 @@ def test_ignore_and_outside_boxes_give_no_target() -> None:
     assert t.num_outside == 3  # the IGNORE box outside is not counted
 
 
+def test_ignore_boxes_mark_their_cells() -> None:
+    """The cells whose centre lies inside an IGNORE box's rotated footprint (+ half a cell) form the mask;
+    a class box's cells are not in it, and ignore=False (or no IGNORE box) gives none."""
+    import math as m
+
+    # a truck 8 m x 2 m turned by 90 degrees at (20.05, 5.05) (no cell centre on its edges), and a car
+    both = Boxes.create(torch.tensor([[20.05, 5.05, 0.0], [10.1, 0.3, 0.0]]), torch.tensor([[8.0, 2.0, 3.0], CAR]),
+                        torch.tensor([m.pi / 2, 0.0]), torch.tensor([IGNORE, 0]))
+    car = boxes([[10.1, 0.3, 0]], [CAR], [0])
+    t = build_targets(both, GRID, 3)
+    assert t.ignore is not None and t.ignore.shape == (200, 200)
+    ix, iy = torch.nonzero(t.ignore, as_tuple=True)
+    xc, yc = GRID.cell_center(ix, iy, out=True)
+    # turned by 90 degrees: 2 m along x, 8 m along y, each side half a 0.25 m cell wider
+    assert float(xc.min()) >= 20.05 - 1.125 and float(xc.max()) <= 20.05 + 1.125
+    assert float(yc.min()) >= 5.05 - 4.125 and float(yc.max()) <= 5.05 + 4.125
+    assert int(t.ignore.sum()) == 9 * 33  # cell centres (.125 + k / 4) inside [18.925, 21.175] x [0.925, 9.175]
+    assert not bool(t.ignore[t.positive].any())
+    assert bool(t.positive.any()) and float(t.heatmap.max()) == 1.0  # the car still has its target
+    assert build_targets(both, GRID, 3, ignore=False).ignore is None
+    assert build_targets(car, GRID, 3).ignore is None
+
+
 def test_empty_boxes() -> None:
     t = TargetBuilder()(Boxes.empty())
     assert t.heatmap.shape == (3, 200, 200) and float(t.heatmap.sum()) == 0.0

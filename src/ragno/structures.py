@@ -258,12 +258,15 @@ class Targets:
             dx = x_cell - x, dy = y_cell - y (m), s = sqrt(w^2 + l^2) (m).
         positive (Tensor[NXo, NYo], bool): cells that hold an object centre.
         num_outside (int): class boxes whose centre lies outside the grid (no target, counted).
+        ignore (Tensor[NXo, NYo], bool | None): cells inside an ``IGNORE`` box (a truck, a bus, a
+            barrier, ...), where the heatmap loss asks for nothing; None: no such cell.
     """
 
     heatmap: Tensor
     regression: Tensor
     positive: Tensor
     num_outside: int = 0
+    ignore: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -289,6 +292,7 @@ class Batch:
         grouped_points (Tensor[V, K, 4] | None), grouped_mask (Tensor[V, K] | None).
         heatmap (Tensor[B, C, NXo, NYo] | None), regression (Tensor[B, 3, NXo, NYo] | None),
         positive (Tensor[B, NXo, NYo] | None): targets, ``None`` without labels.
+        ignore (Tensor[B, NXo, NYo] bool | None): cells of ``IGNORE`` boxes, no heatmap loss there.
         boxes: ground-truth boxes per sample; dontcare: image regions per sample.
         infos: provenance per sample.
     """
@@ -308,6 +312,7 @@ class Batch:
     heatmap: Tensor | None = None
     regression: Tensor | None = None
     positive: Tensor | None = None
+    ignore: Tensor | None = None
 
     @property
     def size(self) -> int:

@@ -44,6 +44,8 @@ optim:
 targets:              # the class heatmaps' Gaussians (CenterNet's radius, ragno.data.targets)
   min_overlap: 0.1    # IoU of the radius formula
   min_radius: 2       # smallest radius, in output cells
+  ignore: true        # no heatmap loss inside IGNORE boxes (trucks, buses, barriers, ...: other classes that a
+                      # proposal may hit without an error); false: they are background (ragno.data.targets)
 loss:
   _target_: ragno.models.losses.RPNLoss
   cls_weight: 1.0

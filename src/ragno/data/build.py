@@ -88,12 +88,14 @@ def build_voxelizer(cfg: DictConfig) -> Voxelizer:
 
 
 def build_targets(cfg: DictConfig) -> TargetBuilder:
-    """The target builder on the config's grid; ``targets.min_overlap`` / ``targets.min_radius`` when
-    the config has them (checkpoints written before they existed get CenterNet's 0.1 and 2)."""
+    """The target builder on the config's grid; ``targets.min_overlap`` / ``targets.min_radius`` /
+    ``targets.ignore`` when the config has them (checkpoints written before they existed get CenterNet's
+    0.1 and 2, and no ignore regions, as they were trained)."""
     t = cfg.get("targets") or {}
     return TargetBuilder(
         grid_from_config(cfg), num_classes=len(cfg.data.classes),
         min_overlap=float(t.get("min_overlap", 0.1)), min_radius=int(t.get("min_radius", 2)),
+        ignore=bool(t.get("ignore", False)),
     )
 
 

@@ -54,4 +54,12 @@ def collate(items: Sequence[ProcessedSample]) -> Batch:
         heatmap=torch.stack([t.heatmap for t in targets]) if labelled else None,
         regression=torch.stack([t.regression for t in targets]) if labelled else None,
         positive=torch.stack([t.positive for t in targets]) if labelled else None,
+        ignore=_ignore(targets) if labelled else None,
     )
+
+
+def _ignore(targets) -> torch.Tensor | None:
+    """The samples' ignore masks stacked (a sample without one: no cell), None when no sample has one."""
+    if all(t.ignore is None for t in targets):
+        return None
+    return torch.stack([t.ignore if t.ignore is not None else torch.zeros_like(t.positive) for t in targets])

@@ -8,6 +8,12 @@ element-wise max. At every such positive cell the regression target is
 Decisions:
 * ``IGNORE`` boxes give no target; class boxes centred outside the grid give none and are counted
   (``Targets.num_outside``).
+* The output cells whose centre lies inside an ``IGNORE`` box's footprint (rotated, enlarged by half
+  an output cell on each side) form ``Targets.ignore``: the heatmap loss asks for nothing there
+  (``ignore=True``, the default). A truck, a bus or a trailer looks like a car to the LiDAR; as plain
+  background it would teach the network to suppress cars (a pickup is a ``vehicle.truck`` in nuScenes),
+  and the evaluation does not count a proposal on it either (``ragno.metrics``). Measured on the real
+  nuScenes scene: docs/results/real.md.
 * Two objects in one cell (any classes): both put their 1 on their own class heatmap, but the
   regression target is that of the object nearer to the cell centre (ties: the lower box index).
 * Radius: CenterNet's ``gaussian_radius`` on the box footprint (l, w) in output cells, exactly as
@@ -66,8 +72,26 @@ def _check_boxes(boxes: Boxes, num_classes: int) -> None:
         raise DataError("targets: class boxes must have a positive length and width")
 
 
+def ignore_cells(boxes: Boxes, grid: BEVGrid) -> Tensor | None:
+    """Tensor[NXo, NYo] bool: output cells whose centre lies inside an ``IGNORE`` box's footprint enlarged
+    by half an output cell per side (module docstring); None when there is no ``IGNORE`` box."""
+    ig = boxes.select(boxes.label == IGNORE)
+    if len(ig) == 0:
+        return None
+    nx, ny = grid.out_shape
+    dev = ig.center.device
+    ix, iy = torch.meshgrid(torch.arange(nx, device=dev), torch.arange(ny, device=dev), indexing="ij")
+    xc, yc = grid.cell_center(ix.reshape(-1), iy.reshape(-1), out=True)  # [K]
+    dx, dy = xc[None, :] - ig.center[:, 0:1], yc[None, :] - ig.center[:, 1:2]  # [M, K]
+    c, s = torch.cos(ig.yaw)[:, None], torch.sin(ig.yaw)[:, None]
+    along, across = dx * c + dy * s, -dx * s + dy * c
+    half = grid.out_cell / 2
+    inside = (along.abs() <= ig.size[:, 0:1] / 2 + half) & (across.abs() <= ig.size[:, 1:2] / 2 + half)
+    return inside.any(dim=0).view(nx, ny)
+
+
 def build_targets(
-    boxes: Boxes, grid: BEVGrid, num_classes: int, min_overlap: float = 0.1, min_radius: int = 2
+    boxes: Boxes, grid: BEVGrid, num_classes: int, min_overlap: float = 0.1, min_radius: int = 2, ignore: bool = True
 ) -> Targets:
     """Heatmaps, regression maps and positive mask of ``boxes`` on ``grid``'s output maps.
 
@@ -77,12 +101,14 @@ def build_targets(
         num_classes: C, heatmap channels.
         min_overlap: IoU threshold of ``gaussian_radius``.
         min_radius: smallest Gaussian radius (output cells).
+        ignore: mark the cells of ``IGNORE`` boxes (``Targets.ignore``); False: they are background.
 
     Returns:
         Targets with heatmap (Tensor[C, NXo, NYo]), regression (Tensor[3, NXo, NYo]: dx, dy, s in m),
-        positive (Tensor[NXo, NYo], bool) and num_outside; on the boxes' device, float32.
+        positive (Tensor[NXo, NYo], bool), num_outside and ignore; on the boxes' device, float32.
     """
     _check_boxes(boxes, num_classes)
+    ignored = ignore_cells(boxes, grid) if ignore else None
     nx, ny = grid.out_shape
     dev = boxes.center.device
     heatmap = torch.zeros(num_classes * nx * ny, dtype=torch.float32, device=dev)
@@ -94,7 +120,7 @@ def build_targets(
     num_outside = int((cls & ~inside).sum())
     b = boxes.select(cls & inside)
     if len(b) == 0:
-        return _targets(heatmap, regression, positive, num_classes, grid, num_outside)
+        return _targets(heatmap, regression, positive, num_classes, grid, num_outside, ignored)
 
     ix, iy = grid.cell_index(b.center[:, :2], out=True)
     ix, iy = ix.clamp(0, nx - 1), iy.clamp(0, ny - 1)  # float rounding at the far edges
@@ -126,13 +152,14 @@ def build_targets(
     win = ~((c[None, :] == c[:, None]) & beats).any(dim=1)
     regression[:, c[win]] = torch.stack([dx, dy, b.diagonal], dim=0)[:, win]
     positive[c] = True
-    return _targets(heatmap, regression, positive, num_classes, grid, num_outside)
+    return _targets(heatmap, regression, positive, num_classes, grid, num_outside, ignored)
 
 
-def _targets(heatmap: Tensor, regression: Tensor, positive: Tensor, c: int, grid: BEVGrid, num_outside: int) -> Targets:
+def _targets(heatmap: Tensor, regression: Tensor, positive: Tensor, c: int, grid: BEVGrid, num_outside: int,
+             ignore: Tensor | None) -> Targets:
     """Flat maps reshaped to [C, NXo, NYo], [3, NXo, NYo] and [NXo, NYo]."""
     nx, ny = grid.out_shape
-    return Targets(heatmap.view(c, nx, ny), regression.view(3, nx, ny), positive.view(nx, ny), num_outside)
+    return Targets(heatmap.view(c, nx, ny), regression.view(3, nx, ny), positive.view(nx, ny), num_outside, ignore)
 
 
 class TargetBuilder:
@@ -144,6 +171,7 @@ class TargetBuilder:
         num_classes: heatmap channels (3: Car, Pedestrian, Cyclist).
         min_overlap: IoU threshold of ``gaussian_radius``.
         min_radius: smallest Gaussian radius (output cells).
+        ignore: mark the cells of ``IGNORE`` boxes, where the heatmap loss asks for nothing.
     """
 
     def __init__(
@@ -152,6 +180,7 @@ class TargetBuilder:
         num_classes: int = 3,
         min_overlap: float = 0.1,
         min_radius: int = 2,
+        ignore: bool = True,
     ) -> None:
         if grid is None:
             grid = BEVGrid()
@@ -168,12 +197,13 @@ class TargetBuilder:
         self.num_classes = int(num_classes)
         self.min_overlap = float(min_overlap)
         self.min_radius = int(min_radius)
+        self.ignore = bool(ignore)
 
     def __call__(self, boxes: Boxes) -> Targets:
-        return build_targets(boxes, self.grid, self.num_classes, self.min_overlap, self.min_radius)
+        return build_targets(boxes, self.grid, self.num_classes, self.min_overlap, self.min_radius, self.ignore)
 
     def __repr__(self) -> str:
         return (
             f"TargetBuilder(grid={self.grid}, num_classes={self.num_classes}, "
-            f"min_overlap={self.min_overlap}, min_radius={self.min_radius})"
+            f"min_overlap={self.min_overlap}, min_radius={self.min_radius}, ignore={self.ignore})"
         )

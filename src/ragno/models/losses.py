@@ -39,12 +39,16 @@ class LossOutput:
     num_positive: Tensor
 
 
-def focal_loss(logits: Tensor, target: Tensor, alpha: float = 2.0, beta: float = 4.0) -> tuple[Tensor, Tensor]:
+def focal_loss(
+    logits: Tensor, target: Tensor, alpha: float = 2.0, beta: float = 4.0, ignore: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """CenterNet's penalty-reduced focal loss, summed (not normalised).
 
     Args:
         logits (Tensor[B, C, H, W]): heatmap logits.
         target (Tensor[B, C, H, W]): Gaussian heatmaps in [0, 1], exactly 1 at object cells.
+        ignore (Tensor[B, H, W] bool | None): cells of ``IGNORE`` boxes: no negative term there (an
+            object's own positive entry still counts).
 
     Returns:
         (sum of the loss over every entry, number of entries equal to 1), float32 0-dim tensors.
@@ -54,6 +58,8 @@ def focal_loss(logits: Tensor, target: Tensor, alpha: float = 2.0, beta: float =
     p = torch.sigmoid(x)
     pos_term = (1 - p).pow(alpha) * F.logsigmoid(x)
     neg_term = (1 - t).pow(beta) * p.pow(alpha) * F.logsigmoid(-x)
+    if ignore is not None:
+        neg_term = neg_term * (~ignore).unsqueeze(1).to(neg_term.dtype)
     loss = -torch.where(pos, pos_term, neg_term).sum()
     return loss, pos.sum().to(torch.float32)
 
@@ -117,7 +123,7 @@ class RPNLoss(nn.Module):
                 f"loss: predictions {tuple(pred.heatmap.shape)} / {tuple(pred.regression.shape)} and targets "
                 f"{tuple(batch.heatmap.shape)} / {tuple(batch.regression.shape)} differ: the model's grid and the targets' grid differ"
             )
-        cls_sum, n = focal_loss(pred.heatmap, batch.heatmap, self.alpha, self.beta)
+        cls_sum, n = focal_loss(pred.heatmap, batch.heatmap, self.alpha, self.beta, batch.ignore)
         pred_reg, target_reg = pred.regression, batch.regression
         if self.size == "log":  # the side's error on a log scale: relative, the same for every class
             pred_reg = torch.cat([pred_reg[:, :2], pred_reg[:, 2:].float().clamp(min=MIN_SIDE).log()], dim=1)
