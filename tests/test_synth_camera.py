@@ -210,3 +210,19 @@ def test_rendering_is_deterministic():
     assert np.array_equal(a.views[0].image, b.views[0].image)
     assert np.array_equal(a.views[0].instance_map, b.views[0].instance_map)
     assert a.views[0].image.shape == (94, 310, 3) and a.views[0].image.std() > 20
+
+
+def test_tone_sets_brightness_and_saturation():
+    from dataclasses import replace as _replace
+
+    from ragno.data.synthetic.frame import CameraView, SimConfig, tone
+
+    img = np.array([[[200, 100, 0], [10, 20, 30]]], dtype=np.uint8)
+    view = CameraView(image=img, camera=None, instance_map=np.zeros((1, 2), np.int32), depth=np.zeros((1, 2), np.float32))
+    assert tone(view, SimConfig()) is view  # 1, 1: unchanged
+    grey = tone(view, SimConfig(image_saturation=0.0)).image
+    assert (grey == grey[..., :1]).all() and grey[0, 0, 0] == 100 and grey[0, 1, 0] == 20
+    bright = tone(view, SimConfig(image_brightness=1.5)).image
+    assert bright[0, 1].tolist() == [15, 30, 45] and bright[0, 0].tolist() == [255, 150, 0]  # clipped at 255
+    half = tone(_replace(view), SimConfig(image_saturation=0.5)).image
+    assert half[0, 0].tolist() == [150, 100, 50]

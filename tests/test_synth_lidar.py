@@ -88,7 +88,9 @@ def test_preset_tables():
     assert PRESETS["hdl64"].azimuth_res_deg == pytest.approx(0.17, abs=0.01)
     h32 = PRESETS["hdl32"]
     assert (h32.num_layers, h32.mount_height) == (32, 1.84)
-    assert (h32.elevations_deg[0], h32.elevations_deg[-1]) == pytest.approx((10.67, -30.67))
+    # the elevations measured on nuScenes' scans: within 0.11 deg of the data sheet's even spread, strictly decreasing
+    assert h32.elevations_deg == pytest.approx(tuple(np.linspace(10.67, -30.67, 32)), abs=0.11)
+    assert all(a > b for a, b in zip(h32.elevations_deg, h32.elevations_deg[1:]))
     assert PRESETS["vlp16"].num_layers == 16
 
 
@@ -186,3 +188,52 @@ def test_custom_elevation_table_and_sky_rows():
     scene, sensor = _scene(elevations_deg=(85.0, 0.0, -10.0), azimuth_res_deg=2.0)
     with pytest.raises(DataError, match="laser rows \\[0\\]"):
         scan(scene, sensor, frame_rng(0, 0, "lidar"))
+
+
+def test_object_return_thins_objects_with_range_and_leaves_the_ground():
+    """SimConfig.object_return: rays on objects return with probability q exp(-r / falloff); ground rays keep
+    their returns (the dropout draws come first, so the same ground rays return)."""
+    scene, sensor = _scene("hdl32", seed=3)
+    plain = scan(scene, sensor, frame_rng(3, 0, "lidar"))
+    thin = scan(scene, sensor, frame_rng(3, 0, "lidar"), object_return=(0.0, 20.0))
+    assert (plain.point_instance < 0).sum() == (thin.point_instance < 0).sum()
+    on_plain, on_thin = plain.point_instance >= 0, thin.point_instance >= 0
+    assert 0 < on_thin.sum() < on_plain.sum()
+    # kept share by range: about U(0.5, 1) x exp(-r / 20) (mean 0.75 exp(-r / 20)), falling with range
+    r_plain, r_thin = plain.distance[on_plain], thin.distance[on_thin]
+    shares = []
+    for lo, hi in ((3, 12), (12, 25), (25, 50)):
+        n_plain = ((r_plain >= lo) & (r_plain < hi)).sum()
+        if n_plain > 40:
+            share = ((r_thin >= lo) & (r_thin < hi)).sum() / n_plain
+            expected = 0.75 * np.exp(-(lo + hi) / 2 / 20)
+            assert share == pytest.approx(expected, rel=0.5), (lo, hi)
+            shares.append(share)
+    assert len(shares) >= 2 and all(a > b for a, b in zip(shares, shares[1:]))
+    dark = scan(scene, sensor, frame_rng(3, 0, "lidar"), object_return=(1.0, 1e9))  # every object dark: q < 0.15
+    assert (dark.point_instance >= 0).sum() < 0.15 * on_plain.sum()
+
+
+def test_intensity_scale_multiplies_every_intensity():
+    scene, sensor = _scene("hdl32", seed=4)
+    a = scan(scene, sensor, frame_rng(4, 0, "lidar"))
+    b = scan(scene, sensor, frame_rng(4, 0, "lidar"), intensity_scale=0.25)
+    assert np.array_equal(a.points[:, :3], b.points[:, :3])
+    unclipped = (a.points[:, 3] > 0) & (a.points[:, 3] < 1)
+    assert unclipped.mean() > 0.5
+    assert np.allclose(b.points[unclipped, 3], 0.25 * a.points[unclipped, 3], atol=1e-6)
+    assert b.points[:, 3].max() <= 0.25 + 1e-6
+
+
+def test_nuscenes_object_sizes():
+    from ragno.data.synthetic.objects import object_size
+
+    rng = np.random.default_rng(0)
+    cars = np.stack([object_size(rng, "Car", "nuscenes") for _ in range(3000)])
+    kitti = np.stack([object_size(rng, "Car") for _ in range(3000)])
+    assert cars.mean(0) == pytest.approx((4.61, 2.03, 1.70), abs=0.06)
+    assert kitti.mean(0) == pytest.approx((3.88, 1.63, 1.53), abs=0.06)
+    with pytest.raises(DataError, match="object_sizes"):
+        SimConfig(object_sizes="waymo")
+    with pytest.raises(DataError, match="object_return"):
+        SimConfig(object_return=(1.5, 40.0))

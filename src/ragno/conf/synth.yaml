@@ -31,6 +31,11 @@ sim:                 # simulator options (ragno.data.synthetic.SimConfig); null 
   dropout: null            # probability of a lost return
   max_slope: null          # ground slope (rise / run)
   roughness: null          # ground undulation (m)
+  object_sizes: null       # kitti | nuscenes: size statistics of the labelled classes
+  object_return: null      # [dark_fraction, falloff_m]: ray drop on objects (SimConfig.object_return)
+  intensity_scale: null    # factor on every return's intensity
+  image_brightness: null   # gain of the rendered images
+  image_saturation: null   # colour saturation of the rendered images (0: grey)
 nuscenes:
   version: v1.0-mini
   frames_per_scene: 10

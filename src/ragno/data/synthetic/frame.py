@@ -219,6 +219,16 @@ class SimConfig:
         azimuth_res_deg, range_noise, dropout (float | None): replace the preset's values.
         max_slope (float): largest ground slope (rise / run) along x and y.
         roughness (float): amplitude of the ground's height undulation (m).
+        object_sizes (str): size statistics of the labelled classes, "kitti" or "nuscenes" (``objects``).
+        object_return (tuple[float, float] | None): ray drop on objects, ``(dark_fraction, falloff_m)``: each
+            object gets a return factor q (a share ``dark_fraction`` of dark objects: q ~ U(0, 0.15), the
+            rest U(0.5, 1)), and a ray hitting it at range r returns with probability ``q exp(-r / falloff_m)``
+            (dark paint, glass, grazing angles and weak far echoes; ``lidar.scan``). None: every ray returns
+            but for ``dropout``.
+        intensity_scale (float): factor on every return's intensity (real nuScenes reads ~0.25x the
+            simulator's reflectivity model, docs/results/sim2real.md).
+        image_brightness, image_saturation (float): the rendered images' gain and colour saturation (1: as
+            shaded; saturation 0: grey).
     """
 
     seed: int = 0
@@ -240,6 +250,11 @@ class SimConfig:
     dropout: float | None = None
     max_slope: float = 0.03
     roughness: float = 0.04
+    object_sizes: str = "kitti"
+    object_return: tuple[float, float] | None = None
+    intensity_scale: float = 1.0
+    image_brightness: float = 1.0
+    image_saturation: float = 1.0
 
     def __post_init__(self) -> None:
         from ragno.data.synthetic.lidar import PRESETS  # late: lidar imports this module
@@ -264,6 +279,15 @@ class SimConfig:
             raise DataError(f"{where}: front_fraction={self.front_fraction} must be in [0, 1]")
         if self.elevations_deg is not None and (len(self.elevations_deg) < 2 or np.any(np.diff(self.elevations_deg) >= 0)):
             raise DataError(f"{where}: elevations_deg must hold >= 2 strictly decreasing angles (top laser first)")
+        if self.object_sizes not in ("kitti", "nuscenes"):
+            raise DataError(f"{where}: object_sizes={self.object_sizes!r} must be 'kitti' or 'nuscenes'")
+        if self.object_return is not None and (
+            len(self.object_return) != 2 or not 0 <= self.object_return[0] <= 1 or not self.object_return[1] > 0
+        ):
+            raise DataError(f"{where}: object_return={self.object_return} must be [dark_fraction in [0, 1], falloff_m > 0] or null")
+        for name in ("intensity_scale", "image_brightness", "image_saturation"):
+            if not 0 <= float(getattr(self, name)) <= 10:
+                raise DataError(f"{where}: {name}={getattr(self, name)} must be a factor in [0, 10]")
 
     @property
     def front_share(self) -> float:
@@ -281,7 +305,7 @@ class SimConfig:
 
 
 #: Bumped whenever the simulator's output for a given config changes (invalidates caches).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: the HDL-32E's elevations as measured on nuScenes (lidar.PRESETS)
 
 
 #: Independent random streams of a frame: the scene does not depend on the sensors, so one seed
@@ -295,6 +319,17 @@ def frame_rng(seed: int, index: int, stream: str = "scene") -> np.random.Generat
         raise DataError(f"synthetic frame index must be >= 0, got {index}")
     key = STREAMS.index(stream)
     return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index), 0x52A6, key]))
+
+
+def tone(view: CameraView, config: SimConfig) -> CameraView:
+    """The view with ``config.image_brightness`` and ``image_saturation`` applied to its image (unchanged at 1, 1):
+    each pixel moves away from its grey (channel mean) by the saturation, then scales by the brightness."""
+    if config.image_brightness == 1.0 and config.image_saturation == 1.0:
+        return view
+    rgb = view.image.astype(np.float32)
+    grey = rgb.mean(axis=2, keepdims=True)
+    out = (grey + float(config.image_saturation) * (rgb - grey)) * float(config.image_brightness)
+    return dataclasses.replace(view, image=np.clip(out + 0.5, 0, 255).astype(np.uint8))
 
 
 def simulate_frame(config: SimConfig, index: int, timings: dict[str, float] | None = None) -> SimFrame:
@@ -321,10 +356,10 @@ def simulate_frame(config: SimConfig, index: int, timings: dict[str, float] | No
     sensor = make_sensor(config)
     scene = make_scene(config, sensor, frame_rng(config.seed, index, "scene"))
     lap("scene")
-    lidar = scan(scene, sensor, frame_rng(config.seed, index, "lidar"))
+    lidar = scan(scene, sensor, frame_rng(config.seed, index, "lidar"), config.object_return, config.intensity_scale)
     lap("lidar")
     camera_rng = frame_rng(config.seed, index, "camera")
-    views = tuple(render(scene, cam, camera_rng) for cam in make_cameras(config))
+    views = tuple(tone(render(scene, cam, camera_rng), config) for cam in make_cameras(config))
     lap("cameras")
     object_points = np.bincount(lidar.point_instance[lidar.point_instance >= 0], minlength=len(scene.objects))
     labels = tuple(make_labels(scene, view, object_points) for view in views)

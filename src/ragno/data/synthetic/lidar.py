@@ -24,6 +24,12 @@ from ragno.data.synthetic.materials import REFLECTIVITY
 from ragno.data.synthetic.raycast import Hits, RayGrid, cast, rects_from_bounds, surface
 from ragno.data.synthetic.scene import Scene
 
+#: nuScenes LIDAR_TOP's ring elevations (deg, top laser first), measured (``PRESETS["hdl32"]``).
+HDL32E_ELEVATIONS: tuple[float, ...] = (
+    10.666, 9.325, 7.994, 6.665, 5.326, 3.991, 2.654, 1.303, -0.028, -1.360, -2.698, -4.027, -5.357, -6.690, -8.035,
+    -9.370, -10.715, -12.050, -13.387, -14.731, -16.066, -17.402, -18.754, -20.084, -21.423, -22.765, -24.097, -25.436,
+    -26.774, -28.044, -29.315, -30.630,
+)
 PRESETS: dict[str, SensorPreset] = {
     # KITTI's Velodyne HDL-64E: the elevation / laser-height model fitted on the real frames.
     "hdl64": SensorPreset(
@@ -37,10 +43,12 @@ PRESETS: dict[str, SensorPreset] = {
         range_noise=0.02,
         dropout=0.02,
     ),
-    # nuScenes' Velodyne HDL-32E: 32 lasers evenly spread over +10.67 .. -30.67 deg.
+    # nuScenes' Velodyne HDL-32E: the elevations measured on the real scans of scene-0523 (median over returns
+    # beyond 2.5 m within 30 deg of sideways, where the motion compensation does not bias them; within 0.104 deg
+    # of the data sheet's even spread over +10.67 .. -30.67 deg: docs/results/sim2real.md).
     "hdl32": SensorPreset(
         name="hdl32",
-        elevations_deg=tuple(float(e) for e in np.linspace(10.67, -30.67, 32)),
+        elevations_deg=HDL32E_ELEVATIONS,
         laser_heights=(0.0,) * 32,
         mount_height=1.84,
         azimuth_res_deg=360.0 / 1084,
@@ -156,8 +164,14 @@ def cast_lidar(scene: Scene, sensor: SensorPreset) -> tuple[Hits, RayGrid]:
     return cast(grid, scene.prims, scene.ground, rects, t_max=sensor.max_range), grid
 
 
-def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator) -> LidarScan:
+def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator, object_return: tuple[float, float] | None = None,
+         intensity_scale: float = 1.0) -> LidarScan:
     """One revolution of ``sensor`` in ``scene``: noisy returns in KITTI scan order.
+
+    Args:
+        object_return: ``(dark_fraction, falloff_m)``: the ray drop on objects of ``SimConfig.object_return``
+            (per object a factor q, a ray at range r returns with probability q exp(-r / falloff_m)); None: off.
+        intensity_scale: factor on every intensity (before clipping to [0, 1]).
 
     Raises:
         DataError: a laser row has no return at all (an elevation table that looks only at the sky),
@@ -167,6 +181,15 @@ def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator) -> LidarS
     cols = grid.shape[1]
     returned = np.flatnonzero(np.isfinite(hits.t) & (hits.t >= sensor.min_range))
     idx = returned[rng.random(returned.size) >= sensor.dropout]
+    if object_return is not None:
+        dark, falloff = object_return
+        n_obj = len(scene.objects)
+        q = np.where(rng.random(n_obj) < dark, rng.uniform(0.0, 0.15, n_obj), rng.uniform(0.5, 1.0, n_obj))
+        inst = hits.instance[idx]
+        on = (inst >= 0) & (inst < n_obj)
+        keep = np.ones(idx.size, dtype=bool)
+        keep[on] = rng.random(int(on.sum())) < q[inst[on]] * np.exp(-hits.t[idx][on] / falloff)
+        idx = idx[keep]
     ring = idx // cols
     empty = np.flatnonzero(np.bincount(ring, minlength=sensor.num_layers) == 0)
     if empty.size:
@@ -183,7 +206,7 @@ def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator) -> LidarS
         points[:, k] = grid.origin[ring, k] + noisy * d[k]
     cos_inc = np.abs(surf.n[0] * d[0] + surf.n[1] * d[1] + surf.n[2] * d[2])
     glint = rng.standard_normal(idx.size, dtype=np.float32) * np.float32(0.03)
-    points[:, 3] = np.clip(REFLECTIVITY[hits.material[idx]] * (0.35 + 0.65 * cos_inc) + glint, 0.0, 1.0)
+    points[:, 3] = np.clip((REFLECTIVITY[hits.material[idx]] * (0.35 + 0.65 * cos_inc) + glint) * np.float32(intensity_scale), 0.0, 1.0)
     return LidarScan(
         points=points,
         ring=ring.astype(np.int64),

@@ -24,6 +24,18 @@ SIZE_STATS: dict[str, tuple[tuple[float, float, float], tuple[float, float, floa
     "Pedestrian": ((0.84, 0.66, 1.76), (0.23, 0.14, 0.11)),
     "Cyclist": ((1.76, 0.60, 1.74), (0.18, 0.12, 0.09)),
 }
+#: (length, width, height) mean and std (m) of the labelled classes per dataset (``SimConfig.object_sizes``):
+#: KITTI's (above); nuScenes' means as measured on scene-0523 (docs/results/sim2real.md: cars 4.61 x 2.03 x
+#: 1.70, pedestrians 1.03 x 0.73 x 1.89; the 3DTrans statistics give cars 4.63 x 1.96 x 1.74), KITTI's spreads
+#: scaled by the means; nuScenes cyclists (none labelled in the scene) from the 3DTrans ratio to KITTI's.
+DATASET_SIZE_STATS: dict[str, dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]] = {
+    "kitti": SIZE_STATS,
+    "nuscenes": {
+        "Car": ((4.61, 2.03, 1.70), (0.51, 0.12, 0.16)),
+        "Pedestrian": ((1.03, 0.73, 1.89), (0.28, 0.15, 0.12)),
+        "Cyclist": ((1.85, 0.68, 1.78), (0.19, 0.14, 0.09)),
+    },
+}
 CAR_PAINT = np.array([
     [0.92, 0.92, 0.92], [0.08, 0.08, 0.09], [0.62, 0.63, 0.66], [0.35, 0.36, 0.38], [0.70, 0.08, 0.08],
     [0.10, 0.20, 0.55], [0.05, 0.10, 0.25], [0.10, 0.35, 0.15], [0.85, 0.65, 0.10], [0.45, 0.25, 0.15],
@@ -81,10 +93,12 @@ def pick(rng: np.random.Generator, palette: np.ndarray) -> np.ndarray:
     return jitter(rng, palette[rng.integers(len(palette))])
 
 
-def object_size(rng: np.random.Generator, kind: str) -> np.ndarray:
-    """A box size (length, width, height) (m) for a kind."""
-    if kind in SIZE_STATS:
-        mean, std = (np.array(v) for v in SIZE_STATS[kind])
+def object_size(rng: np.random.Generator, kind: str, sizes: str = "kitti") -> np.ndarray:
+    """A box size (length, width, height) (m) for a kind; the labelled classes with the statistics of the
+    dataset ``sizes`` ("kitti" or "nuscenes", ``DATASET_SIZE_STATS``)."""
+    stats = DATASET_SIZE_STATS[sizes]
+    if kind in stats:
+        mean, std = (np.array(v) for v in stats[kind])
         return np.clip(rng.normal(mean, std), mean - 2.5 * std, mean + 2.5 * std)
     if kind == "Pole":
         style = rng.choice(3, p=[0.3, 0.4, 0.3])

@@ -206,7 +206,7 @@ def _place(rng: np.random.Generator, config: SimConfig, kinds: list[str], ground
     taken = [ego]
     placed = []
     for kind in kinds:
-        size = object_size(rng, kind)
+        size = object_size(rng, kind, config.object_sizes)
         front = rng.random() < config.front_share
         for _ in range(_TRIES):
             lat, rel_yaw, on_road = _zone(rng, kind, ground, walk_right, walk_left, size[1])
