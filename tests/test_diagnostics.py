@@ -10,7 +10,7 @@ from torch import nn
 
 from ragno.data.grid import BEVGrid
 from ragno.data.targets import build_targets
-from ragno.diagnostics import _sample_records, merge_shares, summarise
+from ragno.diagnostics import _sample_records, breakdown, merge_shares, summarise
 from ragno.models.decode import decode
 from ragno.module import component_grad_norms
 from ragno.structures import IGNORE, Boxes
@@ -49,6 +49,25 @@ def test_perfect_output_finds_every_object() -> None:
     s = summarise(recs, CLASSES)
     assert s["all"]["objects"] == 3 and s["all"]["found"] == 1.0 and s["all"]["peak"] == 1.0
     assert s["Car"]["merge_out4"] == pytest.approx(0.5)
+
+
+def test_points_inside_each_box_and_recall_by_points_and_range() -> None:
+    logits, reg = _perfect()
+    props = decode(logits[None], reg[None], GRID, top_k=20)[0]
+    b = _boxes()
+    # 7 points inside the car (2.3, 0.2, -1), 1 inside the pedestrian, 0 in the cyclist, 3 far outside everything
+    pts = torch.cat([b.center[0] + torch.linspace(-1.0, 1.0, 7)[:, None] * torch.tensor([1.0, 0.3, 0.2]),
+                     b.center[1:2] + 0.1, torch.tensor([[9.0, -4.0, 0.0]] * 3)])
+    recs = _sample_records("f", logits, reg, None, b, props, GRID, near=1, iou=0.5, points=pts)
+    assert [r.points for r in recs] == [7, 1, 0]
+    assert [r.points for r in _sample_records("f", logits, reg, None, b, props, GRID, 1, 0.5)] == [-1, -1, -1]
+    # the car missed: its recall by bins shows it
+    miss = [r if r.label != 0 else type(r)(**{**r.__dict__, "found": False, "peak": False}) for r in recs]
+    rows = {(r["class"], r["by"], r["bin"]): r for r in breakdown(miss, CLASSES)}
+    assert rows[("Car", "points", "5-19")]["objects"] == 1 and rows[("Car", "points", "5-19")]["found"] == 0.0
+    assert rows[("Pedestrian", "points", "1-4")]["found"] == 1.0 and rows[("Cyclist", "points", "0")]["objects"] == 1
+    assert rows[("Car", "range", "0-20 m")]["objects"] == 1 and ("Car", "points", "0") not in rows
+    assert sum(r["objects"] for r in breakdown(miss, CLASSES) if r["by"] == "range") == 3
 
 
 def test_wrong_class_missing_peak_and_size_error() -> None:
@@ -131,6 +150,8 @@ def test_ragno_diagnose_end_to_end(tiny_synthetic_root, tmp_path) -> None:
     assert sum(d["summary"][c]["objects"] for c in model.classes) == expected
     assert d["frames"] == len(ds)
     assert len(list((out / "heatmaps").glob("*.png"))) == 1
+    assert all(o["points"] >= 0 for o in d["objects"]) and any(o["points"] > 0 for o in d["objects"])
+    assert sum(r["objects"] for r in d["breakdown"] if r["by"] == "points") == expected
     assert {"cls_head", "reg_head", "total"} <= set(d["grad_norms"]) and all(v > 0 for _, v in d["grad_norms"]["total"])
     rc = main(["diagnose", f"ckpt={tiny_checkpoint}", *tiny_data_overrides(tiny_synthetic_root), "frames=0", f"hydra.run.dir={out}"])
     assert rc == 2

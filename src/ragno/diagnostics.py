@@ -11,7 +11,10 @@ cannot fit them has a defect), from the network's raw output on the unaugmented 
   (m, signed: + = too large; and relative to the true side);
 * recall: whether a same-class proposal of the top K has BEV IoU >= 0.5 with the object's square;
 * the FPN heads' merge: the share of each scale (out16, out8, out4) at the object's cell of its
-  class channel: the softmax weights for ``merge=softmax``, which scale wins for ``merge=max``.
+  class channel: the softmax weights for ``merge=softmax``, which scale wins for ``merge=max``;
+* the LiDAR points inside the object's 3D box (of the sample as evaluated): ``breakdown`` gives the
+  recall and the own-class peaks by point count and by range, which tells objects the sensor barely
+  saw from objects the network misses (on the real nuScenes scene a third of the cars hold no point).
 
 ``ObjectRecord`` holds one object; ``summarise`` reduces them per class. Everything is computed on
 tensors of the batch; there is no loop over points, voxels or cells, only over the samples of a batch.
@@ -27,6 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ragno.data.grid import BEVGrid
+from ragno.geometry import points_in_boxes
 from ragno.metrics import bev_iou, gt_regions
 from ragno.models.decode import Proposals
 from ragno.structures import IGNORE, Batch
@@ -54,6 +58,7 @@ class ObjectRecord:
     found: bool                  # a same-class top-K proposal with IoU >= iou
     best_iou: float              # best IoU of a same-class top-K proposal
     merge_weights: tuple[float, ...]  # share of each scale at the object's cell (sums to 1)
+    points: int = -1             # LiDAR points inside the object's 3D box (-1: not counted)
 
 
 def merge_shares(stack: Tensor, op: str) -> Tensor:
@@ -80,8 +85,10 @@ def _sample_records(
     grid: BEVGrid,
     near: int,
     iou: float,
+    points: Tensor | None = None,
 ) -> list[ObjectRecord]:
-    """Records of one sample: heatmap logits [C, H, W], regression [3, H, W], shares [S, C, H, W] | None."""
+    """Records of one sample: heatmap logits [C, H, W], regression [3, H, W], shares [S, C, H, W] | None,
+    points (Tensor[P, >=3] | None): the sample's points, counted inside each box."""
     keep = (boxes.label != IGNORE) & grid.inside(boxes.center[:, :2])
     label = boxes.label[keep]
     if label.numel() == 0:
@@ -123,6 +130,8 @@ def _sample_records(
     score = scores[label, ix, iy]
     w = shares[:, label, ix, iy].T if shares is not None else torch.ones(n, 1)  # [N, S]
     rng = torch.hypot(center[:, 0], center[:, 1])
+    counts = (points_in_boxes(points, center, boxes.size[keep], boxes.yaw[keep]).sum(dim=1)
+              if points is not None else torch.full((n,), -1))
     return [
         ObjectRecord(
             frame=frame,
@@ -140,6 +149,7 @@ def _sample_records(
             found=bool(best_iou[k] >= iou),
             best_iou=float(best_iou[k]),
             merge_weights=tuple(float(v) for v in w[k]),
+            points=int(counts[k]),
         )
         for k in range(n)
     ]
@@ -152,9 +162,11 @@ def object_records(
     grid: BEVGrid,
     near: int = 1,
     iou: float = 0.5,
+    points: Sequence[Tensor] | None = None,
 ) -> list[ObjectRecord]:
     """Records of every class object of ``batch`` (on the CPU) for a heatmap network ``model``
-    (``RAGNORPN``: ``pyramid``, ``heads``, ``cls_head``); ``props`` its decoded proposals."""
+    (``RAGNORPN``: ``pyramid``, ``heads``, ``cls_head``); ``props`` its decoded proposals; ``points``
+    each sample's points (Tensor[P, >=3]), to count those inside each object's box."""
     with torch.no_grad():
         pyramid = model.pyramid(batch)
         cls_scales = torch.stack(model.cls_head.scales(pyramid))  # [S, B, C, H, W]
@@ -166,9 +178,41 @@ def object_records(
     for b in range(batch.size):
         out += _sample_records(
             batch.infos[b].frame_id, heatmap[b].cpu(), regression[b].cpu(), shares[:, b].cpu(),
-            boxes[b], props[b], grid, near, iou,
+            boxes[b], props[b], grid, near, iou, None if points is None else points[b].cpu(),
         )
     return out
+
+
+#: Bins of ``breakdown``: LiDAR points inside the box, and range (m); each a half-open [lo, hi).
+POINT_BINS = ((0, 1), (1, 5), (5, 20), (20, None))
+RANGE_BINS = ((0.0, 20.0), (20.0, 35.0), (35.0, None))
+
+
+def _bin_name(lo: float, hi: float | None, unit: str) -> str:
+    if hi is None:
+        return f">= {lo:g}{unit}"
+    return f"{lo:g}{unit}" if hi == lo + 1 and not unit else f"{lo:g}-{hi:g}{unit}" if unit else f"{lo:g}-{hi - 1:g}"
+
+
+def breakdown(records: Iterable[ObjectRecord], classes: Sequence[str]) -> list[dict[str, Any]]:
+    """Recall (found at the IoU) and own-class peaks per class by LiDAR points in the box (``POINT_BINS``;
+    records with counted points only) and by range (``RANGE_BINS``): rows {"class", "by", "bin", "objects",
+    "found", "peak", "score_median"}."""
+    records = list(records)
+    rows = []
+    for i, c in enumerate(classes):
+        rs = [r for r in records if r.label == i]
+        if not rs:
+            continue
+        for by, bins, value, unit in (("points", POINT_BINS, lambda r: r.points, ""), ("range", RANGE_BINS, lambda r: r.range_m, " m")):
+            for lo, hi in bins:
+                sel = [r for r in rs if (by != "points" or r.points >= 0) and value(r) >= lo and (hi is None or value(r) < hi)]
+                if not sel:
+                    continue
+                rows.append({"class": c, "by": by, "bin": _bin_name(lo, hi, unit), "objects": len(sel),
+                             "found": sum(r.found for r in sel) / len(sel), "peak": sum(r.peak for r in sel) / len(sel),
+                             "score_median": _median(torch.tensor([r.score for r in sel]))})
+    return rows
 
 
 def _median(values: Tensor) -> float:

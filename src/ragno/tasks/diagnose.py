@@ -1,7 +1,8 @@
 """``ragno diagnose``: a heatmap network's output against every object of a split (``ragno.diagnostics``).
 
 Prints one table (per class: objects, own-class peak, wrong-class peak, recall of the top K at IoU
-0.5, median score, (dx, dy, s) errors at the object's cell, the heads' merge share per scale) and,
+0.5, median score, (dx, dy, s) errors at the object's cell, the heads' merge share per scale), the
+recall by LiDAR points inside the box and by range, and,
 when the checkpoint's run directory has its ``metrics.csv``, the gradient norm of each component
 over training (first, middle and last logged step). Writes ``diagnose.json`` (summary, every
 object's record, gradient norms) and ``heatmaps/<frame>.png`` (target and predicted heatmaps side by
@@ -27,7 +28,7 @@ from ragno.data.errors import DataError
 from ragno.data.io import file_stem
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset
-from ragno.diagnostics import SCALES, object_records, records_as_dicts, summarise
+from ragno.diagnostics import SCALES, breakdown, object_records, records_as_dicts, summarise
 from ragno.inference import find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
 from ragno.tasks.evaluate import labelled_reader
@@ -113,6 +114,17 @@ def summary_table(summary: dict[str, dict[str, float]], title: str) -> Table:
     return table
 
 
+def breakdown_table(rows: list[dict[str, Any]]) -> Table:
+    table = Table(title="by LiDAR points inside the box and by range (found: recall of the top K at the IoU)")
+    for name in ("class", "by", "bin", "objects", "found", "own peak", "median score"):
+        table.add_column(name, justify="left" if name in ("class", "by", "bin") else "right")
+    for k, r in enumerate(rows):
+        last = k + 1 == len(rows) or rows[k + 1]["class"] != r["class"]
+        table.add_row(r["class"], r["by"], r["bin"], str(r["objects"]), _fmt(r["found"], pct=True), _fmt(r["peak"], pct=True),
+                      _fmt(r["score_median"]), end_section=last)
+    return table
+
+
 def grad_table(norms: dict[str, list[tuple[int, float]]]) -> Table:
     table = Table(title="gradient norm per component during training (metrics.csv)")
     table.add_column("component")
@@ -157,7 +169,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     records, drawn = [], 0
     for items, batch, props in iter_proposals(model, loader(dataset, 1, int(cfg.num_workers)), cfg.top_k):
         batch_dev = batch.to(device)
-        records += object_records(net, batch_dev, props, model.grid, int(cfg.near), float(cfg.iou))
+        records += object_records(net, batch_dev, props, model.grid, int(cfg.near), float(cfg.iou),
+                                  points=[it.sample.points for it in items])
         if drawn < int(cfg.pictures):
             with torch.no_grad():
                 pred = torch.sigmoid(net(batch_dev).heatmap[0].float()).cpu()
@@ -173,6 +186,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     console = wide_console()
     top = cfg.top_k or model.module.top_k
     console.print(summary_table(summary, f"{model.name} on {cfg.data.name} {cfg.split} ({len(dataset)} frames, top {top})"))
+    parts = breakdown(records, classes)
+    if parts:
+        console.print(breakdown_table(parts))
     if norms:
         console.print(grad_table(norms))
     result = {
@@ -181,6 +197,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "split": str(cfg.split),
         "frames": len(dataset),
         "summary": summary,
+        "breakdown": parts,
         "grad_norms": {k: v for k, v in norms.items()},
         "objects": records_as_dicts(records),
     }
