@@ -16,7 +16,10 @@ transfer: null
 real_split: &real_split [data=nuscenes, "data.root=${study.scene}", "data.splits.train=[scene-0523:0-29]",
                          "data.splits.val=[scene-0523:30-39]", data.loader.num_workers=2]
 all_keyframes: &all_keyframes [data=nuscenes, "data.root=${study.scene}"]
-# The fine-tuning recipe on the few real frames (measured: docs/results/real.md, "Fine-tuning recipe").
+# Real frames need 24 epochs where the simulated ones need 8 (docs/results/real.md, section 1: 3D_all fits the 240
+# real samples to Car 45.6 % in 8 epochs, 90.4 % in 24); fine-tuning starts from the simulated network at a third
+# of the CPU scale's peak learning rate (provisional: section 3).
+real_epochs: &real_epochs trainer.max_epochs=24
 finetune: &finetune optim.lr=1.0e-3
 runs:
   pp_all_sim: [model=pp_all]
@@ -25,18 +28,18 @@ runs:
   3d_few_sim: [model=3d_few]
   cam3d_few_sim: [model=cam3d_few]
   cam_few_sim: [model=cam_few]
-  pp_all_real: {overrides: [model=pp_all], data: *real_split}
-  pp_few_real: {overrides: [model=pp_few], data: *real_split}
-  3d_all_real: {overrides: [model=3d_all], data: *real_split}
-  3d_few_real: {overrides: [model=3d_few], data: *real_split}
-  cam3d_few_real: {overrides: [model=cam3d_few], data: *real_split}
-  cam_few_real: {overrides: [model=cam_few], data: *real_split}
-  pp_all_ft: {overrides: [model=pp_all, *finetune], data: *real_split, init: pp_all_sim}
-  pp_few_ft: {overrides: [model=pp_few, *finetune], data: *real_split, init: pp_few_sim}
-  3d_all_ft: {overrides: [model=3d_all, *finetune], data: *real_split, init: 3d_all_sim}
-  3d_few_ft: {overrides: [model=3d_few, *finetune], data: *real_split, init: 3d_few_sim}
-  cam3d_few_ft: {overrides: [model=cam3d_few, *finetune], data: *real_split, init: cam3d_few_sim}
-  cam_few_ft: {overrides: [model=cam_few, *finetune], data: *real_split, init: cam_few_sim}
+  pp_all_real: {overrides: [*real_epochs, model=pp_all], data: *real_split}
+  pp_few_real: {overrides: [*real_epochs, model=pp_few], data: *real_split}
+  3d_all_real: {overrides: [*real_epochs, model=3d_all], data: *real_split}
+  3d_few_real: {overrides: [*real_epochs, model=3d_few], data: *real_split}
+  cam3d_few_real: {overrides: [*real_epochs, model=cam3d_few], data: *real_split}
+  cam_few_real: {overrides: [*real_epochs, model=cam_few], data: *real_split}
+  pp_all_ft: {overrides: [*real_epochs, *finetune, model=pp_all], data: *real_split, init: pp_all_sim}
+  pp_few_ft: {overrides: [*real_epochs, *finetune, model=pp_few], data: *real_split, init: pp_few_sim}
+  3d_all_ft: {overrides: [*real_epochs, *finetune, model=3d_all], data: *real_split, init: 3d_all_sim}
+  3d_few_ft: {overrides: [*real_epochs, *finetune, model=3d_few], data: *real_split, init: 3d_few_sim}
+  cam3d_few_ft: {overrides: [*real_epochs, *finetune, model=cam3d_few], data: *real_split, init: cam3d_few_sim}
+  cam_few_ft: {overrides: [*real_epochs, *finetune, model=cam_few], data: *real_split, init: cam_few_sim}
 evals:
   zero_shot:
     title: "(a) Zero-shot: trained on simulation only, all 40 real keyframes (top 40)"
