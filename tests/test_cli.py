@@ -169,6 +169,9 @@ def test_a_split_a_dataset_cannot_have_names_its_entries():
     assert split_value(kitti, "/lists/3741.txt") == "/lists/3741.txt"
     with pytest.raises(DataError, match=r"split=trainval: data=nuscenes has no such split \(data.splits: train, val, test"):
         split_value(nus, "trainval")
+    # nuScenes: scene names, keyframe ranges and sample tokens pass as the split itself
+    for entries in ("scene-0523", "scene-0523:30-39", "scene-0523:0-9,0123456789abcdef0123456789abcdef"):
+        assert split_value(nus, entries) == entries
 
 
 def test_every_command_reports_a_bad_override_in_one_line(capsys):

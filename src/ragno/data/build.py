@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,11 @@ def grid_from_config(cfg: DictConfig) -> BEVGrid:
     return BEVGrid(tuple(v.x_range), tuple(v.y_range), float(v.cell), int(v.out_stride))
 
 
+#: A nuScenes split entry given as ``split=`` (``data.any_split: scenes``): a scene name (``scene-...``), a range of
+#: a scene's keyframes (``NAME:A-B``) or a sample token (``ragno.data.nuscenes.KeyframeSelection``).
+_SCENE_ENTRY = re.compile(r"[0-9a-f]{32}|scene-\S+|\S+:\S*")
+
+
 def split_label(split: str) -> str:
     """A ``split=`` value as a name for output folders and tables: a split file's stem, else the name."""
     return Path(split).stem if is_split_file(split) else split
@@ -32,9 +38,10 @@ def split_label(split: str) -> str:
 
 def split_value(cfg: DictConfig, split: str) -> Any:
     """What the reader gets for ``split``: its ``data.splits`` entry ("train", "val", "test"); for a
-    dataset with ``data.any_split: true`` any other value as is: KITTI and the synthetic KITTI-format
-    data read it as an ImageSets name ("trainval", the paper's lists) or a split-file path, nuScenes as
-    comma-separated scenes, keyframe ranges or sample tokens (``scene-0523:30-39``).
+    dataset with ``data.any_split: true`` any other value as is (KITTI and the synthetic KITTI-format
+    data read it as an ImageSets name, "trainval" or the paper's lists, or a split-file path); with
+    ``data.any_split: scenes`` (nuScenes) comma-separated scene names, keyframe ranges or sample tokens
+    (``scene-0523:30-39``).
 
     Raises:
         DataError: a split the dataset cannot have, naming its entries.
@@ -43,10 +50,15 @@ def split_value(cfg: DictConfig, split: str) -> Any:
     split = str(split)
     if split in data.splits:
         return data.splits[split]
-    if bool(data.get("any_split", False)):
+    kind = data.get("any_split", False)
+    if kind == "scenes":  # nuScenes: scene names, keyframe ranges or sample tokens, comma-separated
+        if all(_SCENE_ENTRY.fullmatch(e.strip()) for e in split.split(",") if e.strip()):
+            return split
+    elif bool(kind):
         return split
+    hint = " or scene entries such as scene-0523:30-39" if kind == "scenes" else ""
     raise DataError(
-        f"split={split}: data={data.get('name', '?')} has no such split (data.splits: {', '.join(map(str, data.splits))}; "
+        f"split={split}: data={data.get('name', '?')} has no such split (data.splits: {', '.join(map(str, data.splits))}{hint}; "
         "add one with data.splits.NAME=...)"
     )
 

@@ -17,7 +17,7 @@ classes: [Car, Pedestrian, Cyclist]
 #   split=scene-0523:30-39 (eval, predict, diagnose: any such entries, comma-separated, as the split itself)
 splits: {train: null, val: null, test: null}
 split_arg: scenes
-any_split: true       # split= may also be entries as above
+any_split: scenes     # split= may also be entries as above (scene-..., NAME:A-B, sample tokens)
 reader:
   _target_: ragno.data.nuscenes.NuScenesReader
   _partial_: true
