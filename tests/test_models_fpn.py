@@ -127,3 +127,24 @@ def test_base_stride_sets_the_strides_of_every_map(base_stride: int) -> None:
     assert len(pools) == (1 if base_stride == 4 else 0)
     with pytest.raises(ValueError, match="base_stride must be 1, 2 or 4"):
         FPNCore(8, width=8, base_stride=3)
+
+
+def test_strided_1x1_equals_the_strided_convolution():
+    """``Strided1x1`` (the projection of narrow residual blocks) computes nn.Conv2d(c, c', 1, 2)'s output and
+    gradients, for odd and even sizes and channels-last inputs."""
+    from ragno.models.fpn import BasicBlock, Strided1x1
+
+    torch.manual_seed(0)
+    for h, w in ((9, 7), (10, 8)):
+        ref, ours = torch.nn.Conv2d(8, 16, 1, 2, bias=False), Strided1x1(8, 16, 2)
+        ours.weight.data.copy_(ref.weight.data)
+        x = torch.randn(2, 8, h, w).to(memory_format=torch.channels_last).requires_grad_()
+        up = torch.randn(2, 16, (h + 1) // 2, (w + 1) // 2)
+        a, b = ref(x), ours(x)
+        assert a.shape == b.shape and torch.allclose(a, b, atol=1e-6)
+        ga = torch.autograd.grad((a * up).sum(), (x, ref.weight))
+        gb = torch.autograd.grad((b * up).sum(), (x, ours.weight))
+        assert all(torch.allclose(p, q, atol=1e-5) for p, q in zip(ga, gb))
+    assert isinstance(BasicBlock(8, 16, 2).downsample[0], Strided1x1)  # narrow: the workaround
+    wide = BasicBlock(16, 32, 2).downsample[0]
+    assert type(wide) is torch.nn.Conv2d and wide.stride == (2, 2)  # every scale's width: as it was

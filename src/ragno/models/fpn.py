@@ -17,10 +17,13 @@ Decisions:
 * The top-down 1x1 convolutions are linear (the paper names no activation after them).
 * A ReLU sits between the head's 3x3 and 1x1 convolutions: without it the two convolutions would be
   one linear 3x3 convolution (CenterNet's heads have the same ReLU).
-* The residual blocks' strided 1x1 projection is computed as the stride-1 1x1 convolution of every
-  stride-th pixel (``Strided1x1``): the same numbers, and it avoids oneDNN's strided 1x1 backward on
-  channels-last inputs with fewer than 16 input channels, which writes past its workspace on AVX-512
-  CPUs (oneDNN issue 6035: a segmentation fault at width 8, seen on an AMD EPYC here).
+* With fewer than 16 input channels (width 8: the tests' networks) the residual blocks' strided 1x1
+  projection is the stride-1 1x1 convolution of every stride-th pixel (``Strided1x1``): the same
+  function and parameters, and it avoids oneDNN's strided 1x1 backward on channels-last inputs with
+  fewer than 16 input channels, which writes past its workspace on AVX-512 CPUs (oneDNN issue 6035: a
+  segmentation fault, seen on an AMD EPYC here). From 16 channels on (every scale's network) the plain
+  strided convolution stays: its kernels round differently, and the learning test's 48-frame training
+  is chaotic enough that a different rounding moved its Car AP from above the floor (0.78) to 0.74.
 * Convolutions of the Base and the ResNet stages use torchvision's ResNet initialisation (Kaiming
   normal, fan out): each is followed by a BatchNorm, so its scale does not matter.
 * The top-down 1x1 convolutions are variance-preserving (Kaiming normal, fan in, gain 1: torchvision's
@@ -68,7 +71,10 @@ class BasicBlock(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.downsample: nn.Module | None = None
         if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(Strided1x1(c_in, c_out, stride), nn.BatchNorm2d(c_out))
+            # oneDNN's strided 1x1 backward fails below 16 input channels only (module docstring): the plain
+            # convolution elsewhere, so that every scale's network (width >= 16) computes as it always did
+            proj = Strided1x1(c_in, c_out, stride) if stride > 1 and c_in < 16 else nn.Conv2d(c_in, c_out, 1, stride, bias=False)
+            self.downsample = nn.Sequential(proj, nn.BatchNorm2d(c_out))
 
     def forward(self, x: Tensor) -> Tensor:
         identity = x if self.downsample is None else self.downsample(x)
