@@ -193,7 +193,9 @@ def test_default_table_fits_every_real_frame(kitti_root):
 
     Rows: scan order on a full scan; on a crop, ragno's rows (elevation: each point on its nearest
     modelled laser, so a gap of up to half the 0.25-0.6 deg between lasers, ~0.15 deg, on its own):
-    a median below 0.02 deg still says that the points lie on the modelled lasers."""
+    a median below 0.02 deg still says that the points lie on the modelled lasers. Rows of fewer than 20
+    points are left out: the table is the HDL-64E's own (one sensor for all of KITTI), but the median of a
+    handful of points in a narrow crop says nothing about it."""
     tan_e = torch.tan(torch.deg2rad(torch.tensor(HDL64E_TABLE, dtype=torch.float64)[:, 0]))
     height = torch.tensor(HDL64E_TABLE, dtype=torch.float64)[:, 1]
     for path in real_scans(kitti_root):
@@ -207,7 +209,8 @@ def test_default_table_fits_every_real_frame(kitti_root):
         order = torch.argsort(layer.double() * 1e3 + gap)
         count = torch.bincount(layer, minlength=64)
         start = torch.cumsum(count, 0) - count
-        rows = count > 0
+        rows = count >= 20
+        assert bool(rows.any()), (path, count)
         per_row = gap[order][(start + (count - 1) // 2)[rows]]
         assert float(per_row.max()) < 0.02, (path, per_row.max())  # measured <= 0.005 deg
 
