@@ -234,6 +234,7 @@ def test_comparisons_judge_named_run_differences_over_seeds() -> None:
         rows += [{**_row("X", 8, 0.0, k), "run": "x_ft", "ap": {"Car": a}}, {**_row("X", 8, 0.0, k), "run": "x_real", "ap": {"Car": b}}]
     found = comparisons(cfg, {"real": {"rows": rows}})
     assert len(found) == 1 and found[0]["verdict"] == "holds" and found[0]["layers"] == 8
+    assert any(line.startswith("| fine-tuned beats real only | 8 | x_ft - x_real |") for line in findings_table(found))
     assert found[0]["effects"]["x_ft - x_real"]["mean"] == pytest.approx((0.2 + 0.21 + 0.15) / 3)
     flipped = comparisons(_cfg("study=tiny", "+study.compare={ft:{a:[x_real],b:[x_ft],layers:[8],key:Car}}"), {"real": {"rows": rows}})
     assert flipped[0]["verdict"] == "does not hold"

@@ -616,8 +616,7 @@ def comparisons(cfg: DictConfig, evals: dict[str, dict]) -> list[dict[str, Any]]
             verdict = next(iter(effects.values()))["verdict"] if len(effects) == 1 else (
                 "holds" if held == len(effects) else "does not hold" if failed == len(effects)
                 else f"holds for {held} of {len(effects)}, does not hold for {failed}")
-            FINDING_NAMES.setdefault(str(name), str(c.get("text", name)))
-            found.append({"finding": str(name), "layers": layers, "verdict": verdict, "effects": effects,
+            found.append({"finding": str(name), "name": str(c.get("text", name)), "layers": layers, "verdict": verdict, "effects": effects,
                           "text": f"{c.get('text', name)} ({key}, at {layers or 'all'} layers): {verdict}"})
     return found
 
@@ -636,7 +635,7 @@ def findings_table(found: Sequence[dict[str, Any]]) -> list[str]:
     per-family findings also get a row with their overall verdict), effect in points as mean ± std."""
     lines = ["| finding | test layers | family | effect (points) | n | verdict |", "|---|---|---|---|---|---|"]
     for f in found:
-        name = FINDING_NAMES.get(f["finding"], f["finding"])
+        name = f.get("name") or FINDING_NAMES.get(f["finding"], f["finding"])
         layers = str(f["layers"]) if f["layers"] is not None else "unaltered" if f["finding"].endswith("transfer") else "mean over all"
         for fam, j in f["effects"].items():
             lines.append(f"| {name} | {layers} | {'-' if fam == 'all' else fam} | {_effect(j)} | {j['n']} | {j['verdict']} |")
