@@ -353,6 +353,19 @@ def synthesize(
         return _synthesize_locked(writer, config, frames, val_fraction, workers, progress)
 
 
+@contextlib.contextmanager
+def cached_dataset(fmt: str, root: str | Path, config: SimConfig, frames: int, val_fraction: float, workers: int,
+                   progress: bool, options: Mapping[str, Any] | None = None) -> Iterator[tuple[FrameWriter, SynthReport]]:
+    """The dataset of ``config`` in ``root/<fingerprint>``, made or completed there (``synthesize``), and its
+    writer, while holding the folder's lock: the caller reads the splits inside the block, as another process
+    may rewrite them for its own size (the readers of ``data=synthetic`` and ``data=synthetic_nuscenes``)."""
+    base = Path(root).expanduser()
+    fingerprint = dataset_fingerprint(config, fmt, make_writer(fmt, base, config, options).options())
+    writer = make_writer(fmt, base / fingerprint, config, options)
+    with dataset_lock(writer.root):
+        yield writer, _synthesize_locked(writer, config, int(frames), float(val_fraction), int(workers), progress)
+
+
 class SyntheticKitti(KittiReader):
     """The ``data=synthetic`` reader: a ``KittiReader`` over a synthetic KITTI dataset in a cache folder.
 
@@ -402,12 +415,8 @@ class SyntheticKitti(KittiReader):
         if num_layers is not None and int(num_layers) != lasers:
             raise DataError(f"data.num_layers={num_layers} but sensor {config.sensor!r} has {lasers} lasers: set data.num_layers={lasers}")
         self.config = config
-        base = Path(root).expanduser()
-        self.fingerprint = dataset_fingerprint(config, "kitti", make_writer("kitti", base, config).options())
-        writer = make_writer("kitti", base / self.fingerprint, config)
-        with dataset_lock(writer.root):
-            # Read the split while holding the lock: another process may rewrite it for its own size.
-            self.report = _synthesize_locked(writer, config, int(frames), float(val_fraction), int(workers), progress)
+        with cached_dataset("kitti", root, config, frames, val_fraction, workers, progress) as (writer, self.report):
+            self.fingerprint = self.report.fingerprint
             super().__init__(
                 writer.root,
                 split=split,

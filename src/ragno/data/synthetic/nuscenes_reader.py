@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 
 from ragno.data.errors import DataError
 from ragno.data.nuscenes import DEFAULT_CAMERAS, NuScenesReader
-from ragno.data.synthetic.cache import _synthesize_locked, dataset_fingerprint, dataset_lock, make_sim_config, make_writer
+from ragno.data.synthetic.cache import cached_dataset, make_sim_config
 from ragno.data.synthetic.write_nuscenes import SPLITS
 from ragno.structures import CLASSES
 
@@ -61,12 +61,9 @@ class SyntheticNuScenes(NuScenesReader):
             raise DataError(f"split={split!r}: the simulated nuScenes set has the splits train, val and trainval")
         config = make_sim_config("nuscenes", sensor, seed, sim)
         options = {"frames_per_scene": int(frames_per_scene)}
-        base = Path(root).expanduser()
         self.config = config
-        self.fingerprint = dataset_fingerprint(config, "nuscenes", make_writer("nuscenes", base, config, options).options())
-        writer = make_writer("nuscenes", base / self.fingerprint, config, options)
-        with dataset_lock(writer.root):
-            self.report = _synthesize_locked(writer, config, int(frames), float(val_fraction), int(workers), progress)
+        with cached_dataset("nuscenes", root, config, frames, val_fraction, workers, progress, options) as (writer, self.report):
+            self.fingerprint = self.report.fingerprint
             scenes = json.loads((writer.root / SPLITS).read_text())
             names = scenes["train"] + scenes["val"] if split == "trainval" else scenes[split]
             super().__init__(
