@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_module
 
-from ragno.inference import load_model
+from ragno.compose.inference import load_model
 from ragno.tasks.evaluate import evaluate_model, labelled_reader
 
 

@@ -42,7 +42,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from torch import Tensor
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data import sensor_stats as ss
 from ragno.data.io import read_point_file, write_text_atomic
 from ragno.data.kitti import KittiReader
@@ -556,7 +556,7 @@ def write_page(path: Path, data: dict[str, Any], figures: Sequence[str]) -> None
 
 
 def _save(fig: Any, path: Path) -> None:
-    """Write a figure atomically, as ``ragno.plots`` does (temporary name, then rename)."""
+    """Write a figure atomically, as ``ragno.pictures.plots`` does (temporary name, then rename)."""
     import matplotlib.pyplot as plt
 
     tmp = path.with_name(path.name + ".tmp.png")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hydra import compose, initialize_config_module
 
 from ragno.bench.model import random_batch, run
-from ragno.build import build_network
+from ragno.compose.build import build_network
 from ragno.data.build import grid_from_config
 
 
@@ -41,7 +41,7 @@ def test_bench_model_compile_reports_compile_times_and_counts_the_same_flops(mon
     the first calls' extra seconds are reported, and the FLOPs are the eager network's."""
     import torch
 
-    from ragno.speed import dense_modules
+    from ragno.runtime.speed import dense_modules
 
     compiled = []
     monkeypatch.setattr(torch.nn.Module, "compile", lambda self, *a, **k: compiled.append(self))

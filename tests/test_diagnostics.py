@@ -1,4 +1,4 @@
-"""ragno.diagnostics: object records against hand-made network outputs, and the gradient norms."""
+"""ragno.evaluation.diagnostics: object records against hand-made network outputs, and the gradient norms."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from torch import nn
 
 from ragno.data.grid import BEVGrid
 from ragno.data.targets import build_targets
-from ragno.diagnostics import _sample_records, breakdown, merge_shares, summarise
+from ragno.evaluation.diagnostics import _sample_records, breakdown, merge_shares, summarise
 from ragno.models.decode import decode
-from ragno.module import component_grad_norms
+from ragno.compose.module import component_grad_norms
 from ragno.structures import IGNORE, Boxes
 
 GRID = BEVGrid(x_range=(0.0, 10.0), y_range=(-5.0, 5.0), cell=0.25, out_stride=2)  # 20 x 20 output cells of 0.5 m
@@ -133,7 +133,7 @@ def test_ragno_diagnose_end_to_end(tiny_synthetic_root, tmp_path) -> None:
 
     from ragno.cli import main
     from ragno.data.build import build_dataset
-    from ragno.inference import load_model
+    from ragno.compose.inference import load_model
 
     tiny_checkpoint = train_tiny(tiny_synthetic_root, tmp_path / "run", "model=3d_all", "trainer.log_every_n_steps=1")
     out = tmp_path / "diag"

@@ -21,9 +21,9 @@ from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_
 from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import EvenLayers, EvenPoints
-from ragno.inference import find_checkpoints, iter_proposals, load_model, loader, model_names
-from ragno.metrics import BEVAveragePrecision
-from ragno.module import boxes_on_grid
+from ragno.compose.inference import find_checkpoints, iter_proposals, load_model, loader, model_names
+from ragno.evaluation.metrics import BEVAveragePrecision
+from ragno.compose.module import boxes_on_grid
 from ragno.tasks.evaluate import figure_data, resolve_layers
 
 
@@ -42,7 +42,7 @@ def test_layer_counts_auto_scale_the_papers_to_the_sensor() -> None:
 def _fake(preset: str, run: str, **choices: str):
     cfg = OmegaConf.create({g: {"name": choices.get(g, "a")} for g in ("backbone", "encoder", "fusion", "merge")})
     cfg.trim = {"_target_": "ragno.data.trim." + choices.get("trim", "LayerTrim")}
-    from ragno.inference import TrainedModel
+    from ragno.compose.inference import TrainedModel
 
     return TrainedModel(module=None, cfg=cfg, path=Path(f"/x/{run}/checkpoints/last.ckpt"), name=preset)
 

@@ -14,7 +14,7 @@ from conftest import tiny_data_overrides
 from ragno.cli import main
 from ragno.data.errors import DataError
 from ragno.data.kitti import KittiObject, format_label_line, parse_calib
-from ragno.results import box_rule, detections_to_proposals, result_folders
+from ragno.evaluation.results import box_rule, detections_to_proposals, result_folders
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 

@@ -13,7 +13,7 @@ from torch import nn
 
 from ragno.cli import main
 from ragno.data.errors import DataError
-from ragno.inference import init_weights
+from ragno.compose.inference import init_weights
 
 from conftest import tiny_data_overrides, train_tiny
 
@@ -96,7 +96,7 @@ def test_freeze_keeps_components_and_their_batch_statistics(
 
 
 def test_frozen_batch_norm_stays_in_eval_mode(tiny_synthetic_root: Path) -> None:
-    from ragno.build import build_module
+    from ragno.compose.build import build_module
 
     module = build_module(_compose(_tiny(tiny_synthetic_root, "model=3d_all", "freeze=[bev_core]", "optim.one_cycle=false")))
     module.train()

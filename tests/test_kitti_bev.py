@@ -11,7 +11,7 @@ import shapely
 import torch
 
 from ragno.data.kitti import KittiObject
-from ragno.kitti_bev import (
+from ragno.evaluation.kitti_bev import (
     DIFFICULTIES,
     KittiBEVResult,
     KittiFrameObjects,

@@ -17,13 +17,13 @@ import torch
 from conftest import tiny_data_overrides
 from hydra import compose, initialize_config_module
 
-from ragno.build import build_module
+from ragno.compose.build import build_module
 from ragno.cli import main
 from ragno.data.build import build_datamodule, build_dataset, grid_from_config
 from ragno.data.collate import collate
-from ragno.metrics import BEVAveragePrecision
+from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.decode import decode
-from ragno.module import boxes_on_grid
+from ragno.compose.module import boxes_on_grid
 
 from factories import all_kitti_frames_split
 

@@ -1,4 +1,4 @@
-"""ragno.malloc: freed memory kept for reuse, seen as page faults saved (in a fresh process each)."""
+"""ragno.runtime.malloc: freed memory kept for reuse, seen as page faults saved (in a fresh process each)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 PROBE = r"""
 import json, resource, sys
 import torch
-from ragno.malloc import tune_malloc
+from ragno.runtime.malloc import tune_malloc
 tuned = tune_malloc()
 def faults():
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -52,10 +52,10 @@ def test_tuned_allocator_reuses_memory() -> None:
 
 
 def test_cli_tunes_before_any_command(monkeypatch: pytest.MonkeyPatch) -> None:
-    import ragno.malloc
+    import ragno.runtime.malloc
     from ragno import cli
 
     calls: list[bool] = []
-    monkeypatch.setattr(ragno.malloc, "tune_malloc", lambda: calls.append(True) or True)
+    monkeypatch.setattr(ragno.runtime.malloc, "tune_malloc", lambda: calls.append(True) or True)
     assert cli.main(["--help"]) == 0
     assert calls == [True]

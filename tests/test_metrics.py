@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from ragno.data.errors import DataError
-from ragno.metrics import (
+from ragno.evaluation.metrics import (
     BEVAveragePrecision,
     bev_iou,
     gt_regions,

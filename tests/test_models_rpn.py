@@ -174,7 +174,7 @@ def test_regression_merge_options() -> None:
 
 
 def test_grad_components_cover_every_parameter_once() -> None:
-    from ragno.module import component_grad_norms
+    from ragno.compose.module import component_grad_norms
 
     for name, kw in CONFIGS.items():
         net = build_rpn(**kw, width=8, grid=GRID)

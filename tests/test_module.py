@@ -8,7 +8,7 @@ import torch
 
 from ragno.data.grid import BEVGrid
 from ragno.models.rpn import build_rpn
-from ragno.module import RPNModule, one_cycle_pct
+from ragno.compose.module import RPNModule, one_cycle_pct
 
 from factories import fake_datamodule
 

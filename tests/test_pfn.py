@@ -149,7 +149,7 @@ def test_without_grouped_points_is_a_clear_error() -> None:
 
 
 def test_pfn_in_r_agno_rpn_and_its_config() -> None:
-    from ragno.build import build_network
+    from ragno.compose.build import build_network
 
     with initialize_config_module("ragno.conf", version_base="1.3"):
         cfg = compose("train", overrides=["model=3d_few", "encoder=pfn", "net.width=8"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ragno.plots import ap_by_layers, line_styles
+from ragno.pictures.plots import ap_by_layers, line_styles
 
 
 def test_presets_pairs_share_a_colour_all_dashed_few_solid() -> None:

@@ -1,4 +1,4 @@
-"""Plugins (ragno/plugins.py): entry-point discovery, Hydra's search path, the example PointNet plugin.
+"""Plugins (ragno/compose/plugins.py): entry-point discovery, Hydra's search path, the example PointNet plugin.
 
 The tests of the installed example plugin skip when ``plugins/ragno_pointnet`` is not installed
 (``pip install -e plugins/ragno_pointnet``); the broken-plugin tests need nothing installed.
@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
 from ragno.data.errors import DataError
-from ragno.plugins import ENTRY_POINT_GROUP, PluginWarning, config_dir_entry, discover
+from ragno.compose.plugins import ENTRY_POINT_GROUP, PluginWarning, config_dir_entry, discover
 
 # A 64 x 64 grid of 0.125 m cells (output 16 x 16): the whole network runs in well under a second.
 SMALL = ["voxel.x_range=[0.0,8.0]", "voxel.y_range=[-4.0,4.0]", "voxel.cell=0.125", "scale=cpu", "net.width=8"]
@@ -140,7 +140,7 @@ def _batch(cfg, grid, seed: int = 0):
 
 
 def test_build_network_uses_the_plugin_encoder_with_shapes_and_gradients(pointnet) -> None:
-    from ragno.build import build_network
+    from ragno.compose.build import build_network
     from ragno.data.build import grid_from_config
 
     with initialize_config_module("ragno.conf", version_base="1.3"):
@@ -161,7 +161,7 @@ def test_build_network_uses_the_plugin_encoder_with_shapes_and_gradients(pointne
 
 
 def test_plugin_encoder_without_max_group_names_the_option(pointnet) -> None:
-    from ragno.build import build_network
+    from ragno.compose.build import build_network
     from ragno.data.build import grid_from_config
 
     with initialize_config_module("ragno.conf", version_base="1.3"):

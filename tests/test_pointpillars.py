@@ -12,10 +12,10 @@ import torch
 from hydra import compose, initialize_config_module
 
 from ragno.bench.model import random_batch
-from ragno.build import build_module, build_network
+from ragno.compose.build import build_module, build_network
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
-from ragno.metrics import BEVAveragePrecision
+from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.anchors import assign
 from ragno.models.pfn import PFNEncoder
 from ragno.models.pointpillars import AnchorLoss, AnchorOutput, PillarBackbone, PointPillars, sigmoid_focal_loss
@@ -234,7 +234,7 @@ def test_decoded_targets_give_ap_one_on_real_kitti(kitti_root: Path, tmp_path: P
     # present, as validation scores them (class boxes centred off the grid ignored).
     from ragno.data.build import build_dataset, grid_from_config
     from ragno.data.collate import collate
-    from ragno.module import boxes_on_grid
+    from ragno.compose.module import boxes_on_grid
 
     from factories import all_kitti_frames_split
 

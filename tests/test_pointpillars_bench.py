@@ -7,7 +7,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from ragno.bench.model import compare_overrides, run, run_from_config
-from ragno.build import build_network
+from ragno.compose.build import build_network
 from ragno.cli import main
 
 # Images of at least 128 px: scale=cpu halves them for the image branch, whose stride-32 stage needs > 1 cell in training.

@@ -20,7 +20,7 @@ import torch
 from conftest import tiny_data_overrides, train_tiny
 from hydra import compose, initialize_config_module
 
-from ragno.build import build_module
+from ragno.compose.build import build_module
 from ragno.cli import main
 from ragno.data.build import build_datamodule
 

@@ -23,7 +23,7 @@ from ragno.data.kitti import KittiReader, objects_to_boxes, parse_calib, parse_l
 from ragno.data.nuscenes import NuScenesCalib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import EvenLayers, EvenPoints
-from ragno.export import (
+from ragno.evaluation.export import (
     GroundEstimate,
     camera_transform,
     class_heights,
@@ -33,11 +33,11 @@ from ragno.export import (
     proposal_cuboids,
 )
 from ragno.geometry import box_corners, project
-from ragno.inference import iter_proposals, load_model, loader
+from ragno.compose.inference import iter_proposals, load_model, loader
 from ragno.models.decode import Proposals
 from ragno.structures import Boxes, FrameInfo
 from ragno.tasks.predict import predict_dataset
-from ragno.viz import LEGEND_HEIGHT, PREDICT_PX_PER_M, TITLE_HEIGHT
+from ragno.pictures.viz import LEGEND_HEIGHT, PREDICT_PX_PER_M, TITLE_HEIGHT
 
 # ---------------------------------------------------------------- export geometry
 

@@ -1,4 +1,4 @@
-"""ragno.speed: which stages compile=true compiles, channels-last weights, the compile-time report, and
+"""ragno.runtime.speed: which stages compile=true compiles, channels-last weights, the compile-time report, and
 the options' errors; eval / predict run under inference_mode."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import torch
 from hydra import compose, initialize_config_module
 from torch import nn
 
-from ragno.build import build_network
+from ragno.compose.build import build_network
 from ragno.cli import main
 from ragno.data.errors import DataError
 from ragno.models.fpn import FPNCore, FPNHead
 from ragno.models.pointpillars import PillarBackbone
-from ragno.speed import CallTimes, channels_last_choice, dense_modules, flag, prepare_network
+from ragno.runtime.speed import CallTimes, channels_last_choice, dense_modules, flag, prepare_network
 
 
 def _network(preset: str) -> nn.Module:
@@ -88,7 +88,7 @@ def test_step_times_callback_times_each_step_and_gives_the_compile_seconds(caplo
     import logging
     import time
 
-    from ragno.speed import StepTimes
+    from ragno.runtime.speed import StepTimes
 
     cb = StepTimes()
     assert cb.compile_seconds() is None

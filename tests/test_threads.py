@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ragno.data.errors import DataError
-from ragno.threads import apply_cpu_threads, cpu_threads
+from ragno.runtime.threads import apply_cpu_threads, cpu_threads
 
 
 def test_auto_leaves_a_core_per_worker() -> None:

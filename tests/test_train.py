@@ -181,7 +181,7 @@ def test_ddp_two_cpu_processes_train_and_sync_validation(kitti_root: Path, tmp_p
     # Each rank validated 1 of the 2 val frames; the logged values are those of both frames.
     from omegaconf import OmegaConf
 
-    from ragno.build import build_module
+    from ragno.compose.build import build_module
     from ragno.data.build import build_datamodule
 
     cfg = OmegaConf.load(out / ".hydra" / "config.yaml")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from hydra import compose, initialize_config_module
 
-from ragno.build import build_network
+from ragno.compose.build import build_network
 from ragno.data.errors import DataError
 from ragno.models.fusion import ConcatFusion, LateFusion, NoFusion
 

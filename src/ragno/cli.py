@@ -254,7 +254,7 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ragno.malloc import tune_malloc
+    from ragno.runtime.malloc import tune_malloc
 
     tune_malloc()
     args = list(sys.argv[1:] if argv is None else argv)

@@ -18,12 +18,12 @@ PROVIDER_PREFIX = "ragno-plugin-"
 
 
 class RagnoSearchPathPlugin(SearchPathPlugin):
-    """Append every installed ragno plugin's config directory (``ragno.plugins.discover``)."""
+    """Append every installed ragno plugin's config directory (``ragno.compose.plugins.discover``)."""
 
     def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
         """Append the plugins' directories when ``search_path`` holds ``pkg://ragno.conf``; never raises."""
         # Imported here: Hydra loads this module for every app, ragno's or not.
-        from ragno.plugins import RAGNO_CONFIG, PluginWarning, discover
+        from ragno.compose.plugins import RAGNO_CONFIG, PluginWarning, discover
 
         paths = [e.path for e in search_path.get_path()]
         if RAGNO_CONFIG not in paths:

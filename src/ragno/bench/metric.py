@@ -1,4 +1,4 @@
-"""Benchmark of ``ragno.metrics.BEVAveragePrecision``: seconds to evaluate a KITTI-val-sized split.
+"""Benchmark of ``ragno.evaluation.metrics.BEVAveragePrecision``: seconds to evaluate a KITTI-val-sized split.
 
 Synthetic frames shaped like KITTI val (3769 frames): up to 15 ground-truth boxes each (about 70%
 Car, 15% Pedestrian, 5% Cyclist, 10% ``IGNORE``), up to 4 DontCare regions, and a fixed number of
@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from ragno.data.errors import DataError
-from ragno.metrics import BEVAveragePrecision
+from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.decode import Proposals
 from ragno.structures import IGNORE, Boxes
 
@@ -133,7 +133,7 @@ def print_report(result: dict, console: Any = None) -> None:
     """Print ``run``'s result as a rich table."""
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = console or wide_console()
     table = Table(title=(

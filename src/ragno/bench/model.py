@@ -38,7 +38,7 @@ from ragno.bench.flops import component_rows, count_flops, gflops, measure_limit
 from ragno.data.build import grid_from_config
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
-from ragno.speed import channels_last_choice, prepare_network
+from ragno.runtime.speed import channels_last_choice, prepare_network
 from ragno.structures import Batch, Boxes
 
 
@@ -162,7 +162,7 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
     ``limits``: the machine's FLOP/s limits measured before (``limits_from_config``; ``compare`` reuses
     the first preset's); None measures them here when ``bench.flops`` is on.
     """
-    from ragno.build import build_network
+    from ragno.compose.build import build_network
 
     b = cfg.bench
     if b.threads is not None:
@@ -328,7 +328,7 @@ def print_report(r: dict[str, Any], limits: bool = True) -> None:
     """Print ``run``'s figures; ``limits``: with the table of the machine's limits (once per command)."""
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = wide_console()
     if r.get("layers"):
@@ -403,7 +403,7 @@ def compare(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 def print_comparison(rows: Sequence[dict[str, Any]], device: str, threads: int) -> None:
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     first = rows[0]["preset"]
     table = Table(title=f"Full-frame inference, {device}, {threads} thread(s): time and ratio to {first}")

@@ -44,7 +44,7 @@ from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset, Stage, sample_generator, split_key
 from ragno.data.sampler import EpochSampler
 from ragno.structures import Batch, ProcessedSample
-from ragno.threads import apply_cpu_threads
+from ragno.runtime.threads import apply_cpu_threads
 
 CLOCKS = ("cpu", "wall")
 
@@ -144,7 +144,7 @@ def _train_step(module: Any, batch: Batch) -> Callable[[], None]:
 def time_model(cfg: DictConfig, batch: Batch, warmup: int, steps: int) -> dict[str, Any]:
     """Seconds of the configured network's training step (forward + loss + backward) on ``batch``, CPU,
     at the current thread count: ``steps`` timed runs after ``warmup`` untimed ones."""
-    from ragno.build import build_module
+    from ragno.compose.build import build_module
 
     module = build_module(cfg)
     module.train()
@@ -315,7 +315,7 @@ def print_report(r: dict[str, Any], console: Any = None) -> None:
     """Print ``run``'s figures: the stage table, the model's rate and the worker estimates."""
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = console or wide_console()
     clock = "CPU seconds of this process" if r["clock"] == "cpu" else "wall seconds"
@@ -357,7 +357,7 @@ def write_json(cfg: DictConfig, r: dict[str, Any]) -> None:
 
 def run_from_config(cfg: DictConfig) -> dict[str, Any]:
     """``ragno bench pipeline``: measure, print, and write ``bench.json``."""
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = wide_console()
     show = bool(cfg.bench.get("progress", True)) and console.is_terminal

@@ -173,7 +173,7 @@ def print_report(result: dict, console: Any = None) -> None:
     """Print ``run``'s result as a rich table."""
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = console or wide_console()
     med = result["median_ms"]

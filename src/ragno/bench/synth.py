@@ -61,7 +61,7 @@ def print_report(result: dict, console: Any = None) -> None:
     """Print ``run``'s result as a rich table."""
     from rich.table import Table
 
-    from ragno.console import wide_console
+    from ragno.runtime.console import wide_console
 
     console = console or wide_console()
     table = Table(title=f"scene simulator: {result['sensor']} + {result['views']} {result['cameras']} camera(s), "

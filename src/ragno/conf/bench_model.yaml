@@ -14,8 +14,8 @@ bench:
   device: cpu          # cpu | cuda
   threads: 1           # CPU threads (null = torch's default)
   precision: "32"      # "32" | "bf16" (autocast)
-  channels_last: auto  # the network's weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
-  compile: false       # torch.compile the dense stages (ragno.speed); prints the compile time of the first forward and
+  channels_last: auto  # the network's weights in channels-last memory format: true | false | auto (on the CPU; ragno.runtime.speed)
+  compile: false       # torch.compile the dense stages (ragno.runtime.speed); prints the compile time of the first forward and
                        # training step (their first call less the median of the timed ones); no table by component
   voxels: 20000        # non-empty voxels of a sample (a full KITTI frame in view: ~13-15k)
   crop: [256, 256]     # training sample (H, W)

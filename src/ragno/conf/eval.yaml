@@ -34,14 +34,14 @@ eval:
   device: auto       # auto (cuda if available) | cpu | cuda | cuda:N
   threads: auto      # CPU: torch intra-op threads; auto = the cores left by eval.num_workers; null = PyTorch's
   precision: "32"    # 32 | bf16 | 16 (autocast)
-  channels_last: auto  # the networks' weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
-  compile: false     # torch.compile each network (dynamic shapes); the summary prints each one's compile time (ragno.speed)
+  channels_last: auto  # the networks' weights in channels-last memory format: true | false | auto (on the CPU; ragno.runtime.speed)
+  compile: false     # torch.compile each network (dynamic shapes); the summary prints each one's compile time (ragno.runtime.speed)
   results_box: auto  # results= squares for the paper's measure: diagonal = sqrt(w^2 + l^2) (as the ground truth's) |
                      # side = w (ragno predict's squares) | auto = side for ragno predict's folders, else diagonal
   results_range: {x: [0.0, 50.0], y: [-25.0, 25.0]}  # results=, paper's measure: the search space (PAPER.md; every ragno
                      # model's grid): ground truth centred outside is ignored, detections centred outside are left out (counted)
   kitti: true        # results=: also the standard KITTI BEV AP on rotated boxes (IoU 0.7 Car, 0.5 Pedestrian / Cyclist;
-                     # R40 and R11; easy / moderate / hard), ragno.kitti_bev
+                     # R40 and R11; easy / moderate / hard), ragno.evaluation.kitti_bev
 
 hydra:
   run:

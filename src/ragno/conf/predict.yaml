@@ -20,12 +20,12 @@ viz: false           # also viz/<frame>.png: image with the proposal cuboids abo
 device: auto         # auto (cuda if available) | cpu | cuda | cuda:N
 threads: auto        # CPU: torch intra-op threads; auto = the cores left by num_workers; null = PyTorch's
 precision: "32"      # 32 | bf16 | 16 (autocast)
-channels_last: auto  # the network's weights in channels-last memory format: true | false | auto (on the CPU; ragno.speed)
-compile: false       # torch.compile the network (dynamic shapes); the summary prints the compile time (ragno.speed)
+channels_last: auto  # the network's weights in channels-last memory format: true | false | auto (on the CPU; ragno.runtime.speed)
+compile: false       # torch.compile the network (dynamic shapes); the summary prints the compile time (ragno.runtime.speed)
 batch_size: 1
 num_workers: ${data.loader.num_workers}
 seed: 0
-# The cuboid written for a BEV square (ragno.export): l = w = side, this height per class (m, KITTI's
+# The cuboid written for a BEV square (ragno.evaluation.export): l = w = side, this height per class (m, KITTI's
 # training means), its bottom on the ground under the square.
 height: {Car: 1.53, Pedestrian: 1.76, Cyclist: 1.74}
 ground:

@@ -65,11 +65,11 @@ checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N ste
 threads: auto         # CPU runs: torch intra-op threads; auto = the cores left by data.loader.num_workers
                       # (oversubscribed cores slow training many times over); null = PyTorch's default
 channels_last: auto   # the network's weights in channels-last memory format (its convolutions' outputs follow):
-                      # true | false | auto = on the CPU, where it is faster (ragno.speed)
+                      # true | false | auto = on the CPU, where it is faster (ragno.runtime.speed)
 ema: null            # an exponential moving average of the weights with this decay (e.g. 0.99: ~100 steps), updated
                       # every step; validation, checkpoints and the final weights are the average's. null: off
 compile: false        # torch.compile the network (dynamic shapes); the log and metrics.json (compile_s) give the
-                      # compile time: the first step less the later ones' median (ragno.speed: off by default)
+                      # compile time: the first step less the later ones' median (ragno.runtime.speed: off by default)
 
 hydra:
   job:

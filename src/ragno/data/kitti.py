@@ -186,7 +186,7 @@ def format_label_line(obj: KittiObject, decimals: int = 2, score_decimals: int |
     """One label line, by default with KITTI's precision (2 decimals, as the official files) and the
     score, when present, with 4 decimals so that detections stay ranked; ``score_decimals=None``
     writes the score with 9 significant digits, which give a float32 score back exactly (result files,
-    ``ragno.export``). ``parse_label_file`` reads it back."""
+    ``ragno.evaluation.export``). ``parse_label_file`` reads it back."""
     vals = [obj.truncated, obj.occluded, obj.alpha, *obj.bbox, obj.h, obj.w, obj.l, *obj.location, obj.rotation_y]
     d = int(decimals)
     text = f"{obj.type} {vals[0]:.2f} {int(vals[1])} " + " ".join(f"{v:.{d}f}" for v in vals[2:])

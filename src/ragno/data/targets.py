@@ -12,7 +12,7 @@ Decisions:
   an output cell on each side) form ``Targets.ignore``: the heatmap loss asks for nothing there
   (``ignore=True``, the default). A truck, a bus or a trailer looks like a car to the LiDAR; as plain
   background it would teach the network to suppress cars (a pickup is a ``vehicle.truck`` in nuScenes),
-  and the evaluation does not count a proposal on it either (``ragno.metrics``). Measured on the real
+  and the evaluation does not count a proposal on it either (``ragno.evaluation.metrics``). Measured on the real
   nuScenes scene: docs/results/real.md.
 * Two objects in one cell (any classes): both put their 1 on their own class heatmap, but the
   regression target is that of the object nearer to the cell centre (ties: the lower box index).

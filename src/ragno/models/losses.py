@@ -91,7 +91,7 @@ class RPNLoss(nn.Module):
         alpha, beta: focal loss exponents (the paper: 2, 4).
         smooth_l1_beta: where smooth L1 turns from quadratic to linear (m).
         size: "linear": smooth L1 on s in metres (the paper); "log": on log s (``net.size=log``,
-            the regression head's log code; ``ragno.build`` sets it from ``net.size``): a 25 % error costs
+            the regression head's log code; ``ragno.compose.build`` sets it from ``net.size``): a 25 % error costs
             a pedestrian what it costs a car.
     """
 

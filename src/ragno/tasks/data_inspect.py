@@ -10,7 +10,7 @@ from omegaconf import DictConfig, ListConfig
 from rich.progress import track
 from rich.table import Table
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.build import (
     build_reader,
     build_voxelizer,
@@ -54,7 +54,7 @@ def select_indices(index, n: int) -> list[int]:
 
 def inspect_frames(cfg: DictConfig) -> list[FrameReport]:
     """Run the evaluation pipeline (field of view, trim, voxels) on the selected frames."""
-    from ragno.viz import inspect_picture, write_png
+    from ragno.pictures.viz import inspect_picture, write_png
 
     reader = build_reader(cfg, cfg.split)
     layers = cfg.get("layers")

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.build import build_reader
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic

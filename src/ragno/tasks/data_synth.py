@@ -6,7 +6,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.synthetic.cache import FORMATS, SynthReport, make_sim_config, make_writer, synthesize
 

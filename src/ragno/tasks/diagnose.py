@@ -1,4 +1,4 @@
-"""``ragno diagnose``: a heatmap network's output against every object of a split (``ragno.diagnostics``).
+"""``ragno diagnose``: a heatmap network's output against every object of a split (``ragno.evaluation.diagnostics``).
 
 Prints one table (per class: objects, own-class peak, wrong-class peak, recall of the top K at IoU
 0.5, median score, (dx, dy, s) errors at the object's cell, the heads' merge share per scale), the
@@ -22,19 +22,19 @@ import torch
 from omegaconf import DictConfig
 from rich.table import Table
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.build import build_targets, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
 from ragno.data.io import file_stem
 from ragno.data.grid import BEVGrid
 from ragno.data.pipeline import PipelineDataset
-from ragno.diagnostics import SCALES, breakdown, object_records, records_as_dicts, summarise
-from ragno.inference import find_checkpoints, iter_proposals, load_model, loader, resolve_device
+from ragno.evaluation.diagnostics import SCALES, breakdown, object_records, records_as_dicts, summarise
+from ragno.compose.inference import find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
 from ragno.tasks.evaluate import labelled_reader
 from ragno.tasks.train import run_dir, write_json
-from ragno.threads import apply_cpu_threads
-from ragno.viz import BEVCanvas, class_color, legend
+from ragno.runtime.threads import apply_cpu_threads
+from ragno.pictures.viz import BEVCanvas, class_color, legend
 
 
 def heatmap_rgb(heatmap: torch.Tensor, grid: BEVGrid, px_per_m: float) -> np.ndarray:

@@ -13,9 +13,9 @@ The network, its grid and classes come from each checkpoint; the data (``data=..
 command, so a KITTI-trained model is evaluated on nuScenes with ``data=nuscenes eval.topk=40``.
 
 ``results=`` scores any detector's KITTI-format result folders instead of (or beside) checkpoints, one
-folder per test layer count (``results_layers``), several detectors at once (``ragno.results``): the
+folder per test layer count (``results_layers``), several detectors at once (``ragno.evaluation.results``): the
 same table, JSON, CSV and figure with the paper's measure, and the standard KITTI BEV AP on rotated
-boxes (``ragno.kitti_bev``: R40 and R11, easy / moderate / hard) in a second table, ``eval_kitti.csv``
+boxes (``ragno.evaluation.kitti_bev``: R40 and R11, easy / moderate / hard) in a second table, ``eval_kitti.csv``
 and ``eval_kitti.png``. The layers of a result folder are whatever its detector saw: ``ragno data
 reduce`` writes the copies of the split that such a detector is run on.
 """
@@ -34,7 +34,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_stages
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
@@ -42,15 +42,15 @@ from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
-from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
-from ragno.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
-from ragno.metrics import BEVAveragePrecision
+from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
+from ragno.evaluation.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
+from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.decode import Proposals
-from ragno.module import boxes_on_grid
-from ragno.results import FolderRead, detections_to_proposals, read_folder, result_folders
-from ragno.speed import CallTimes, channels_last_choice, flag, prepare_network
+from ragno.compose.module import boxes_on_grid
+from ragno.evaluation.results import FolderRead, detections_to_proposals, read_folder, result_folders
+from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.tasks.train import run_dir, write_json
-from ragno.threads import apply_cpu_threads
+from ragno.runtime.threads import apply_cpu_threads
 
 #: The paper's test layer counts for a 64-layer sensor, as fractions of the sensor's layers.
 PAPER_LAYERS = (64, 48, 32, 24, 16, 8)
@@ -408,7 +408,7 @@ def figure_data(rows: Sequence[EvalRow], classes: Sequence[str]) -> dict[str, di
 
 def run(cfg: DictConfig) -> EvalReport:
     """Entry point of ``ragno eval``: evaluates, prints, writes eval.json / eval.csv / eval.png."""
-    from ragno.plots import ap_by_layers
+    from ragno.pictures.plots import ap_by_layers
 
     start = time.perf_counter()
     out = run_dir(cfg)

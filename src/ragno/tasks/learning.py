@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
 from ragno.tasks.study import Step, _hydra_list, _list, _mtime, fmt, mean_std, run_steps

@@ -2,7 +2,7 @@
 
 Everything goes into the Hydra run directory::
 
-    predictions/<split>/<frame>.txt   KITTI label lines of the frame's proposals (``ragno.export``)
+    predictions/<split>/<frame>.txt   KITTI label lines of the frame's proposals (``ragno.evaluation.export``)
     predictions/<split>.json          checkpoint, model, split, layers, top_k and every frame's proposals
     viz/<frame>.png                   with viz=true: image with the proposal cuboids above a BEV
 
@@ -24,14 +24,14 @@ from omegaconf import DictConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.build import build_reader, build_voxelizer, eval_stages, split_label, split_value
 from ragno.data.errors import DataError
 from ragno.data.io import file_stem, write_text_atomic
 from ragno.data.kitti import KittiObject
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
-from ragno.export import (
+from ragno.evaluation.export import (
     GroundEstimate,
     camera_transform,
     class_heights,
@@ -41,12 +41,12 @@ from ragno.export import (
     proposal_cuboids,
     proposal_records,
 )
-from ragno.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
+from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
-from ragno.speed import CallTimes, channels_last_choice, flag, prepare_network
+from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.structures import IGNORE, Boxes, ProcessedSample
 from ragno.tasks.train import run_dir
-from ragno.threads import apply_cpu_threads
+from ragno.runtime.threads import apply_cpu_threads
 
 PRECISIONS = ("32", "bf16", "16")
 
@@ -170,7 +170,7 @@ def summary_table(report: PredictReport, classes: tuple[str, ...], title: str) -
 
 def run(cfg: DictConfig) -> PredictReport:
     """Entry point of ``ragno predict``: writes label files, the JSON and (viz=true) pictures; prints a summary."""
-    from ragno.viz import predict_picture, write_png
+    from ragno.pictures.viz import predict_picture, write_png
 
     start = time.perf_counter()
     _check_options(cfg)

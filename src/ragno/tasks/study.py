@@ -35,7 +35,7 @@ from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.console import wide_console
+from ragno.runtime.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
 from ragno.tasks.train import write_json
@@ -218,7 +218,7 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Pat
     config across the evaluations of one report."""
     import torch
 
-    from ragno.inference import TrainedModel, checkpoint_config, model_names
+    from ragno.compose.inference import TrainedModel, checkpoint_config, model_names
 
     step = next((st for st in steps if st.kind == "eval" and name in st.name.split("+")), None)
     f = step.out / "eval.json" if step is not None else None
@@ -762,7 +762,7 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         "same scale, `conf/arch/scale/pointpillars_cpu.yaml`):", "",
         *runs_table(steps, times), "",
     ]
-    from ragno.plots import ap_by_layers
+    from ragno.pictures.plots import ap_by_layers
 
     configs: dict[Path, DictConfig] = {}
     per_seed: dict[str, Any] = {}

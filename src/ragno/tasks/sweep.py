@@ -157,7 +157,7 @@ class SweepSummary(Callback):
         rows = collect(sweep_dir)
         best = best_trial(sweep_dir, rows)
         jpath, _ = write_summary(sweep_dir, rows, best)
-        from ragno.console import wide_console
+        from ragno.runtime.console import wide_console
 
         console = wide_console()
         console.print(summary_table(rows, f"sweep: {len(rows)} runs"))

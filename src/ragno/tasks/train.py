@@ -38,13 +38,13 @@ from lightning.pytorch.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
-from ragno.build import build_module
-from ragno.console import wide_console
+from ragno.compose.build import build_module
+from ragno.runtime.console import wide_console
 from ragno.data.build import build_datamodule
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
-from ragno.speed import StepTimes, channels_last_choice, flag, prepare_network
-from ragno.threads import apply_cpu_threads
+from ragno.runtime.speed import StepTimes, channels_last_choice, flag, prepare_network
+from ragno.runtime.threads import apply_cpu_threads
 
 log = logging.getLogger(__name__)
 
@@ -264,7 +264,7 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
     datamodule = build_datamodule(cfg)
     module = build_module(cfg)
     if cfg.get("init") is not None and ckpt_path is None:  # a resumed run has its own weights
-        from ragno.inference import init_weights
+        from ragno.compose.inference import init_weights
 
         source = init_weights(module.model, cfg.init)
         log.info("init=%s: the network starts from its weights (fresh optimiser, schedule and epochs)", source)

@@ -5,5 +5,5 @@ voxel.max_group=32 ...`` (the encoder reads the voxels' raw points, which only `
 keeps).
 """
 
-#: The config directory that the ``ragno.plugins`` entry point names (ragno/plugins.py).
+#: The config directory that the ``ragno.plugins`` entry point names (ragno/compose/plugins.py).
 CONFIG_DIR = "pkg://ragno_pointnet.conf"

@@ -31,7 +31,7 @@ from torch import Tensor
 
 from ragno.data.grid import BEVGrid
 from ragno.geometry import points_in_boxes
-from ragno.metrics import bev_iou, gt_regions
+from ragno.evaluation.metrics import bev_iou, gt_regions
 from ragno.models.decode import Proposals
 from ragno.structures import IGNORE, Batch
 

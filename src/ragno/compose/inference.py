@@ -26,7 +26,7 @@ from ragno.data.collate import collate
 from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.models.decode import Proposals
-from ragno.speed import CallTimes
+from ragno.runtime.speed import CallTimes
 from ragno.structures import Batch, ProcessedSample
 
 #: Key of ragno's entry in a Lightning checkpoint.
@@ -156,7 +156,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
         DataError: missing or unreadable file, a config the code cannot build, or weights that do not
             fit the network the config builds (a checkpoint from another ragno version or plugin set).
     """
-    from ragno.build import build_module
+    from ragno.compose.build import build_module
 
     path = Path(str(path)).expanduser()
     ckpt = read_checkpoint(path)

@@ -14,7 +14,7 @@ from ragno.data.grid import BEVGrid
 from ragno.models.heads import PRIOR
 from ragno.models.losses import RPNLoss
 from ragno.models.rpn import RAGNORPN, check_combination
-from ragno.module import RPNModule
+from ragno.compose.module import RPNModule
 
 #: ``optim.schedule`` choices (``RPNModule.configure_optimizers``); null: ``optim.one_cycle`` decides.
 SCHEDULES = ("one_cycle", "step", "constant")
@@ -133,7 +133,7 @@ def build_module(cfg: DictConfig) -> RPNModule:
 
 
 def _rpn_module(cfg: DictConfig, network: nn.Module, loss: nn.Module, classes: tuple[str, ...], frozen: tuple[str, ...]) -> RPNModule:
-    from ragno.metrics import BEVAveragePrecision
+    from ragno.evaluation.metrics import BEVAveragePrecision
 
     return RPNModule(
         network,

@@ -194,7 +194,7 @@ def draw_cuboids(image: np.ndarray, cuboids: Boxes, lidar_to_image: Tensor, scal
         cuboids: K boxes (LiDAR frame) with ``label`` and ``score``; drawn weakest first.
         lidar_to_image (Tensor[3, 4]): the frame's projection (original pixels).
     """
-    from ragno.export import CUBOID_EDGES, cuboid_edges
+    from ragno.evaluation.export import CUBOID_EDGES, cuboid_edges
 
     out = np.ascontiguousarray(image).copy()
     if len(cuboids) == 0:
@@ -293,7 +293,7 @@ def predict_picture(
 
     Args:
         sample: the frame as the network saw it (points after the field of view and test-time trim).
-        cuboids: the proposals' cuboids (``ragno.export.proposal_cuboids``), labels in ``classes``.
+        cuboids: the proposals' cuboids (``ragno.evaluation.export.proposal_cuboids``), labels in ``classes``.
         gt: ground truth with labels in ``classes`` (``IGNORE`` drawn grey), or None for unlabelled data.
     """
     bev = BEVCanvas(grid, px_per_m=PREDICT_PX_PER_M)

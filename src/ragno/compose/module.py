@@ -122,7 +122,7 @@ class RPNModule(L.LightningModule):
         self.frozen = tuple(frozen)
         self._frozen_norms = self._freeze(self.frozen)
         #: The resolved run config (a plain dict), saved in every checkpoint so that ``ragno eval``
-        #: and ``ragno predict`` rebuild the network from the checkpoint alone (``ragno.inference``).
+        #: and ``ragno predict`` rebuild the network from the checkpoint alone (``ragno.compose.inference``).
         self.run_config: dict | None = None
 
     def _freeze(self, names: Sequence[str]) -> list[nn.Module]:
@@ -222,7 +222,7 @@ class RPNModule(L.LightningModule):
     def configure_optimizers(self):
         """Adam and its learning-rate schedule.
 
-        ``schedule`` (set by ``ragno.build.build_module`` from ``optim.schedule``; None, the default,
+        ``schedule`` (set by ``ragno.compose.build.build_module`` from ``optim.schedule``; None, the default,
         follows ``one_cycle``): "one_cycle" (max lr ``lr``, stepped every batch), "constant", or "step"
         (PointPillars': ``lr`` times ``gamma`` every ``step_epochs`` epochs, stepped every epoch).
         """
