@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.runtime.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
-from ragno.tasks.study import Step, _hydra_list, _list, _mtime, fmt, mean_std, run_steps
+from ragno.tasks.steps import Step, fmt, hydra_list, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
 
 
@@ -82,14 +82,14 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
         unknown = [a for a in qn.get("arms", []) if a not in out]
         if unknown:
             raise DataError(f"study.questions.{q}.arms names arms that study.arms does not define: {unknown}")
-    unknown = [a for a in _list(s.get("curves")) + _list(s.get("diagnose")) if a not in out]
+    unknown = [a for a in str_list(s.get("curves")) + str_list(s.get("diagnose")) if a not in out]
     if unknown:
         raise DataError(f"study.curves / study.diagnose name arms that study.arms does not define: {unknown}")
     return out
 
 
 def _data(cfg: DictConfig, out: Path, arm: dict[str, Any]) -> list[str]:
-    data = arm["data"] if arm["data"] is not None else _list(cfg.study.data)
+    data = arm["data"] if arm["data"] is not None else str_list(cfg.study.data)
     if not any(o.startswith("data.root=") for o in data) and any(o == "data=synthetic" for o in data):
         data = [*data, f"data.root={out / 'data' / 'synthetic'}"]
     return data
@@ -109,9 +109,9 @@ def plan(cfg: DictConfig) -> list[Step]:
     out = Path(str(cfg.out)).expanduser().resolve()
     table = arms(cfg)
     steps: list[Step] = []
-    train = _list(cfg.study.train)
+    train = str_list(cfg.study.train)
     layers = "[" + ",".join(str(int(v)) for v in OmegaConf.to_container(cfg.study.get("eval_layers", [64, 8]))) + "]"
-    diagnose = _list(cfg.study.get("diagnose"))
+    diagnose = str_list(cfg.study.get("diagnose"))
     for name, arm in table.items():  # each arm's trainings, then its evaluation (and diagnosis)
         for seed in arm["seeds"] if arm["runs_of"] is None else []:
             d = run_path(out, name, seed)
@@ -126,9 +126,9 @@ def plan(cfg: DictConfig) -> list[Step]:
         eval_data = _data(cfg, out, {**arm, "data": arm["eval_data"] or arm["data"]})
         steps.append(Step(
             name, "eval",
-            ["eval", f"ckpt={_hydra_list(ckpts)}", *eval_data, f"split={arm['eval_split']}", f"eval.layers={layers}",
+            ["eval", f"ckpt={hydra_list(ckpts)}", *eval_data, f"split={arm['eval_split']}", f"eval.layers={layers}",
              f"hydra.run.dir={d}"],
-            d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
+            d, (lambda d=d, ckpts=ckpts: mtime(d / "eval.json") != math.inf and mtime(d / "eval.json") > max(map(mtime, ckpts))),
         ))
         if name in diagnose:
             ckpt = ckpts[0]
@@ -136,7 +136,7 @@ def plan(cfg: DictConfig) -> list[Step]:
             steps.append(Step(
                 name, "diagnose",
                 ["diagnose", f"ckpt={ckpt}", *_data(cfg, out, arm), "split=train", "pictures=2", f"hydra.run.dir={d}"],
-                d, (lambda d=d, ckpt=ckpt: _mtime(d / "diagnose.json") != math.inf and _mtime(d / "diagnose.json") > _mtime(ckpt)),
+                d, (lambda d=d, ckpt=ckpt: mtime(d / "diagnose.json") != math.inf and mtime(d / "diagnose.json") > mtime(ckpt)),
             ))
     for st in steps:
         st.log = st.out.parent / f"{st.out.name}.log"
@@ -158,7 +158,7 @@ def run(cfg: DictConfig) -> Path:
     out = Path(str(cfg.out)).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     steps = plan(cfg)
-    only = _list(cfg.study.get("only"))
+    only = str_list(cfg.study.get("only"))
     table = arms(cfg)
 
     def skip(step: Step) -> str | None:
@@ -315,13 +315,13 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
     results = {a: arm_results(out, a, table[a]) for a in table}
     minutes = {a: [times[f"train/{runs_arm(table, a)}/seed{k}"]["seconds"] / 60 for k in table[a]["seeds"]
                    if f"train/{runs_arm(table, a)}/seed{k}" in times] for a in table}
-    base = _list(s.train)
+    base = str_list(s.train)
     parts = [f"# Learning study `{s.name}`", "",
              "Written by `ragno study study=" + str(s.name) + "` (do not edit by hand: rerun it). Each cell is mean ± standard "
              "deviation over the arm's seeds (n seeds; one value where n = 1), BEV AP at IoU 0.5 in %, on the "
              "evaluation split at the test layer counts shown (`@64`: all 64 layers). Minutes: wall time of one training "
              "on this machine (the first one includes making the data).", "",
-             f"- data: `{' '.join(_list(s.data))}`", f"- every training: `{' '.join(base)}`",
+             f"- data: `{' '.join(str_list(s.data))}`", f"- every training: `{' '.join(base)}`",
              f"- seeds: {OmegaConf.to_container(s.get('seeds', [0]))} unless an arm says otherwise", ""]
     if s.get("intro"):
         parts += [str(s.intro).strip(), ""]
@@ -332,10 +332,10 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         parts += question_table(qn["arms"], table, results, minutes, base) + [""]
         if any(not results.get(a) for a in qn["arms"]):
             parts += ["n = 0: not run yet (rerun the study to continue where it stopped).", ""]
-    curves = _list(s.get("curves"))
+    curves = str_list(s.get("curves"))
     if curves and curves_figure(out, curves, table, report / "learning_curves.png") is not None:
         parts += ["## Validation mAP per epoch", "", "![validation mAP per epoch](learning_curves.png)", ""]
-    diag = diagnose_section(out, _list(s.get("diagnose")))
+    diag = diagnose_section(out, str_list(s.get("diagnose")))
     if diag:
         parts += ["## Diagnoses", "", *diag]
     discussion = Path(str(s.discussion)).expanduser() if s.get("discussion") else None

@@ -25,11 +25,7 @@ from __future__ import annotations
 import json
 import math
 import platform
-import shlex
-import subprocess
-import sys
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -38,38 +34,8 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.runtime.console import wide_console
 from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
+from ragno.tasks.steps import Step, fmt, hydra_list, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
-
-TIMES = "times.json"
-
-
-@dataclass
-class Step:
-    """One ``ragno`` command of the study."""
-
-    name: str
-    kind: str  # "synth" | "train" | "eval" | "predict"
-    args: list[str]
-    out: Path
-    done: Callable[[], bool]
-    log: Path = field(default=Path())
-
-    @property
-    def command(self) -> str:
-        return "ragno " + " ".join(shlex.quote(a) for a in self.args)
-
-
-def _list(node: Any) -> list[str]:
-    return [str(v) for v in (OmegaConf.to_container(node, resolve=True) if node is not None else [])]
-
-
-def _hydra_list(paths: Sequence[Path]) -> str:
-    return "[" + ",".join(f'"{p}"' for p in paths) + "]"
-
-
-def _mtime(p: Path) -> float:
-    return p.stat().st_mtime if p.exists() else math.inf
-
 
 def seeds_of(cfg: DictConfig) -> list[int]:
     """``study.seeds``: the seeds every run is trained with (default ``[0]``).
@@ -99,7 +65,7 @@ def plan(cfg: DictConfig) -> list[Step]:
     """The study's steps in order (nothing runs here)."""
     s = cfg.study
     out = Path(str(cfg.out)).expanduser().resolve()
-    data = _list(s.data)
+    data = str_list(s.data)
     if not any(o.startswith("data.root=") for o in data):  # simulated: the data=synthetic cache under <out>
         data.append(f"data.root={out / 'data' / 'synthetic'}")
     steps: list[Step] = []
@@ -130,7 +96,7 @@ def plan(cfg: DictConfig) -> list[Step]:
             init = [f"init={run_dir(out, spec.init, seed)}"] if spec.init else []
             steps.append(Step(
                 f"{name}/seed{seed}", "train",
-                ["train", *(spec.data if spec.data is not None else data), *_list(s.train), *spec.overrides, *init,
+                ["train", *(spec.data if spec.data is not None else data), *str_list(s.train), *spec.overrides, *init,
                  f"seed={seed}", f"hydra.run.dir={d}", "ckpt_path=last", "trainer.enable_progress_bar=false"],
                 d, (lambda d=d: (d / "metrics.json").is_file()),
             ))
@@ -148,8 +114,8 @@ def plan(cfg: DictConfig) -> list[Step]:
             where = data
         steps.append(Step(
             name, "eval",
-            ["eval", f"ckpt={_hydra_list(ckpts)}", *where, *map(str, ev.get("overrides", [])), f"hydra.run.dir={d}"],
-            d, (lambda d=d, ckpts=ckpts: _mtime(d / "eval.json") != math.inf and _mtime(d / "eval.json") > max(map(_mtime, ckpts))),
+            ["eval", f"ckpt={hydra_list(ckpts)}", *where, *map(str, ev.get("overrides", [])), f"hydra.run.dir={d}"],
+            d, (lambda d=d, ckpts=ckpts: mtime(d / "eval.json") != math.inf and mtime(d / "eval.json") > max(map(mtime, ckpts))),
         ))
     steps += real_steps(cfg, out)
     for st in steps:
@@ -269,16 +235,6 @@ def aggregate(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") 
     return sorted(out.values(), key=lambda a: order[(a["model"], a[by])])
 
 
-def mean_std(values: Sequence[float]) -> tuple[float, float, int]:
-    """(mean, sample standard deviation (0 for one value), n) of the finite values; (nan, nan, 0) for none."""
-    v = [float(x) for x in values if x is not None and x == x]
-    if not v:
-        return math.nan, math.nan, 0
-    m = sum(v) / len(v)
-    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
-    return m, sd, len(v)
-
-
 def real_root(cfg: DictConfig) -> Path | None:
     """The real KITTI folder of ``study.real`` (``root``/``subdir``), or None when none is configured or it is
     not there (the report then says the fit was not run)."""
@@ -308,67 +264,20 @@ def real_steps(cfg: DictConfig, out: Path) -> list[Step]:
         listing = base / "frames.txt"
         write_text_atomic(listing, "\n".join(frames) + "\n")
         split = str(listing)
-    data = ["data=kitti", f"data.root={root}", f"data.splits.train={split}", f"data.splits.val={split}", *_list(r.get("data"))]
+    data = ["data=kitti", f"data.root={root}", f"data.splits.train={split}", f"data.splits.val={split}", *str_list(r.get("data"))]
 
     def newer(f: Path) -> Callable[[], bool]:
-        return lambda: _mtime(f) != math.inf and _mtime(f) > _mtime(ckpt)
+        return lambda: mtime(f) != math.inf and mtime(f) > mtime(ckpt)
 
     ev, pr = base / "eval", base / "predict"
     return [
-        Step("real fit", "train", ["train", *data, *_list(r.train), f"hydra.run.dir={run_dir}", "ckpt_path=last",
+        Step("real fit", "train", ["train", *data, *str_list(r.train), f"hydra.run.dir={run_dir}", "ckpt_path=last",
                                    "trainer.enable_progress_bar=false"], run_dir, lambda: (run_dir / "metrics.json").is_file()),
-        Step("real eval", "eval", ["eval", f"ckpt={ckpt}", *data, "split=val", *_list(r.get("eval")), f"hydra.run.dir={ev}"],
+        Step("real eval", "eval", ["eval", f"ckpt={ckpt}", *data, "split=val", *str_list(r.get("eval")), f"hydra.run.dir={ev}"],
              ev, newer(ev / "eval.json")),
-        Step("real predict", "predict", ["predict", f"ckpt={ckpt}", *data, "split=val", "viz=true", *_list(r.get("predict")),
+        Step("real predict", "predict", ["predict", f"ckpt={ckpt}", *data, "split=val", "viz=true", *str_list(r.get("predict")),
                                          f"hydra.run.dir={pr}"], pr, newer(pr / "predictions" / "val.json")),
     ]
-
-
-def run_step(step: Step) -> float:
-    """Run one step as its own process, output to its log; returns its seconds.
-
-    Raises:
-        DataError: the step failed (naming its log).
-    """
-    step.log.parent.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    with open(step.log, "w") as log:
-        log.write(f"$ {step.command}\n")
-        log.flush()
-        rc = subprocess.call([sys.executable, "-m", "ragno.cli", *step.args],
-                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    seconds = time.perf_counter() - start
-    if rc != 0:
-        tail = step.log.read_text().strip().splitlines()[-5:]
-        raise DataError(f"study step '{step.name}' ({step.kind}) failed with exit code {rc}; log {step.log}:\n  " + "\n  ".join(tail))
-    return seconds
-
-
-def run_steps(
-    steps: Sequence[Step], out: Path, force: bool, skip: Callable[[Step], str | None] = lambda st: None, accumulate: bool = False
-) -> dict[str, Any]:
-    """Run the steps not done yet (all with ``force``), in order, recording each one's seconds and
-    command in ``out/times.json``; ``skip(step)`` may give a reason to pass a step over this time.
-    ``accumulate``: a training's seconds add to what an earlier, killed invocation recorded. Returns the times."""
-    times_path = out / TIMES
-    times = json.loads(times_path.read_text()) if times_path.is_file() else {}
-    console = wide_console()
-    for i, step in enumerate(steps, 1):
-        key = f"{step.kind}/{step.name}"
-        if step.done() and not force:
-            console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: done, kept ({step.out})")
-            continue
-        reason = skip(step)
-        if reason:
-            console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {reason}")
-            continue
-        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: running (log {step.log})")
-        seconds = run_step(step)
-        before = times.get(key, {}).get("seconds", 0.0) if accumulate and step.kind == "train" else 0.0
-        times[key] = {"seconds": before + seconds, "command": step.command}
-        write_json(times_path, times)
-        console.print(f"[{i}/{len(steps)}] {step.kind} {step.name}: {seconds / 60:.1f} min")
-    return times
 
 
 def run(cfg: DictConfig) -> Path:
@@ -399,14 +308,6 @@ def _pct(v: float | None) -> str:
 
 def _values(v: Any) -> list[float]:
     return list(v) if isinstance(v, (list, tuple)) else [v]
-
-
-def fmt(values: Sequence[float], scale: float = 100.0) -> str:
-    """``mean ± std`` in percent (one value: the value alone; none: "-")."""
-    m, s, n = mean_std(values)
-    if n == 0:
-        return "-"
-    return f"{scale * m:.1f}" if n == 1 else f"{scale * m:.1f} ± {scale * s:.1f}"
 
 
 def _cell(v: Any) -> str:
@@ -701,7 +602,7 @@ def real_section(cfg: DictConfig, steps: Sequence[Step]) -> list[str]:
     parts += [
         f"Trained on the {full['frames']} real frames of split `{r.get('split', 'trainval')}` alone and evaluated on the "
         f"same frames (training AP, IoU 0.5, objects inside the grid): this checks that labels, targets, decoding and "
-        f"the metric line up on real KITTI geometry. Training overrides: `{' '.join(_list(r.train))}`.", "",
+        f"the metric line up on real KITTI geometry. Training overrides: `{' '.join(str_list(r.train))}`.", "",
         f"At {full['layers'] or 'all'} layers: {fit}.", "",
         markdown_table(ev["rows"], ev["classes"]), "",
         *([f"No {', '.join(absent)} inside the grid in these frames: their AP is shown as 0.0 and means nothing. "] if absent else []),
@@ -749,8 +650,8 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         "Written by `ragno study` (do not edit by hand: rerun it). Every number below comes from the "
         "evaluation files of this run; the commands reproduce them.", "",
         "## Scale and data", "",
-        f"- training overrides of every run: `{' '.join(_list(s.train))}`",
-        f"- data of every run (train and val) unless said below: `{' '.join(_list(s.data))}`",
+        f"- training overrides of every run: `{' '.join(str_list(s.train))}`",
+        f"- data of every run (train and val) unless said below: `{' '.join(str_list(s.data))}`",
         *([f"- nuScenes-format transfer set (evaluation only): {OmegaConf.to_container(s.transfer, resolve=True)}"]
           if s.get("transfer") is not None else []),
         *[f"- run `{n}` trains on `{' '.join(r.data)}`" + (f", starting from run `{r.init}` (init=)" if r.init else "")

@@ -1,10 +1,11 @@
 """Scene simulator: urban street scenes seen by a rotating LiDAR and pinhole cameras.
 
-``simulate_frame(SimConfig(...), index) -> SimFrame`` is the entry point (see ``frame``); the dataset
+``simulate_frame(SimConfig(...), index) -> SimFrame`` is the entry point (see ``frame``; the records are in ``records``, the LiDAR presets in ``sensors``); the dataset
 writers (KITTI / nuScenes layouts) build on its records.
 """
 
-from ragno.data.synthetic.frame import (
+from ragno.data.synthetic.frame import simulate_frame
+from ragno.data.synthetic.records import (
     DISTRACTOR_KINDS,
     LABELLED_KINDS,
     CameraModel,
@@ -14,7 +15,6 @@ from ragno.data.synthetic.frame import (
     SimConfig,
     SimFrame,
     SimObject,
-    simulate_frame,
 )
 
 __all__ = [

@@ -31,7 +31,6 @@ import json
 import logging
 import multiprocessing
 import os
-import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -43,7 +42,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader
-from ragno.data.synthetic.frame import GENERATOR_VERSION, SimConfig, SimFrame, simulate_frame
+from ragno.data.synthetic.files import STATE_DIR, TMP_SUFFIX, remove_temporaries, split_frames, write_atomic, write_text_if_changed  # noqa: F401 (re-exported)
+from ragno.data.synthetic.frame import simulate_frame
+from ragno.data.synthetic.lidar import make_sensor
+from ragno.data.synthetic.records import GENERATOR_VERSION, SimConfig, SimFrame
+from ragno.data.synthetic.write_kitti import KittiWriter
+from ragno.data.synthetic.write_nuscenes import NuScenesWriter
 from ragno.structures import CLASSES
 
 log = logging.getLogger(__name__)
@@ -51,49 +55,12 @@ log = logging.getLogger(__name__)
 #: Bumped whenever the writers' output for a given frame changes (part of the fingerprint).
 WRITER_VERSION = 1
 MANIFEST = "ragno_synth.json"
-STATE_DIR = ".ragno_synth"
-TMP_SUFFIX = ".ragno-tmp"
 FORMATS = ("kitti", "nuscenes")
 #: A worker process starts in ~3 s (a fresh interpreter importing torch), the time of ~6 frames: fewer
 #: frames than this per worker are simulated in this process.
 MIN_FRAMES_PER_WORKER = 8
 #: The LiDAR preset of each format when ``sensor`` is not given (the datasets' own sensors).
 DEFAULT_SENSOR = {"kitti": "hdl64", "nuscenes": "hdl32"}
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` under a temporary name in the same folder, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}{TMP_SUFFIX}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def write_text_if_changed(path: Path, text: str) -> bool:
-    """``write_atomic`` unless ``path`` already holds ``text``; returns whether it wrote."""
-    if path.is_file() and path.read_text() == text:
-        return False
-    write_atomic(path, text.encode())
-    return True
-
-
-def remove_temporaries(root: Path) -> int:
-    """Delete the temporary files (and folders) a killed run left under ``root``; returns how many."""
-    stale = [p for p in root.rglob(f"*{TMP_SUFFIX}") if not any(TMP_SUFFIX in q.name for q in p.parents)]
-    for p in stale:
-        shutil.rmtree(p) if p.is_dir() else p.unlink()
-    return len(stale)
-
-
-def split_frames(frames: int, val_fraction: float) -> tuple[range, range]:
-    """(train, val) frame indices: the last ``round(frames * val_fraction)`` frames are val.
-
-    Frames are independent random scenes, so the last ones are as good a sample as any.
-    """
-    if not 0.0 <= val_fraction <= 1.0:
-        raise DataError(f"val_fraction={val_fraction} must lie in [0, 1]")
-    n_val = int(round(frames * val_fraction))
-    return range(0, frames - n_val), range(frames - n_val, frames)
 
 
 class FrameWriter(Protocol):
@@ -121,9 +88,6 @@ class FrameWriter(Protocol):
 
 def make_writer(fmt: str, root: str | Path, config: SimConfig, options: Mapping[str, Any] | None = None) -> FrameWriter:
     """The writer of ``fmt`` ("kitti" or "nuscenes") into ``root``; ``options`` go to its constructor."""
-    from ragno.data.synthetic.write_kitti import KittiWriter
-    from ragno.data.synthetic.write_nuscenes import NuScenesWriter
-
     options = dict(options or {})
     try:
         if fmt == "kitti":
@@ -406,7 +370,6 @@ class SyntheticKitti(KittiReader):
         num_layers: int | None = None,
         progress: bool = True,
     ) -> None:
-        from ragno.data.synthetic.lidar import make_sensor
 
         if camera != "image_2":
             raise DataError(f"data.camera={camera!r}: the synthetic KITTI dataset has only the image_2 camera")

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from ragno.data.synthetic.frame import CameraModel, CameraView, SimConfig
+from ragno.data.synthetic.records import CameraModel, CameraView, SimConfig
 from ragno.data.synthetic.raycast import Hits, RayGrid, cast, rects_from_bounds, surface
 from ragno.data.synthetic.scene import Scene
 from ragno.data.synthetic.shading import shade

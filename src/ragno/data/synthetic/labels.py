@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from ragno.data.synthetic.camera import projected_bounds
-from ragno.data.synthetic.frame import CameraView, ObjectLabel
+from ragno.data.synthetic.records import CameraView, ObjectLabel
 from ragno.data.synthetic.scene import Scene, footprint
 
 #: Visible fractions at or above which the KITTI occlusion level is 0, then 1.

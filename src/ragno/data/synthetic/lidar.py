@@ -18,58 +18,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ragno.data.errors import DataError
-from ragno.data.layers import HDL64E_TABLE
-from ragno.data.synthetic.frame import SensorPreset, SimConfig
+from ragno.data.synthetic.sensors import HDL32E_ELEVATIONS, PRESETS, SensorPreset  # noqa: F401  (re-exported)
+from ragno.data.synthetic.records import SimConfig
 from ragno.data.synthetic.materials import REFLECTIVITY
 from ragno.data.synthetic.raycast import Hits, RayGrid, cast, rects_from_bounds, surface
 from ragno.data.synthetic.scene import Scene
 
-#: nuScenes LIDAR_TOP's ring elevations (deg, top laser first), measured (``PRESETS["hdl32"]``).
-HDL32E_ELEVATIONS: tuple[float, ...] = (
-    10.666, 9.325, 7.994, 6.665, 5.326, 3.991, 2.654, 1.303, -0.028, -1.360, -2.698, -4.027, -5.357, -6.690, -8.035,
-    -9.370, -10.715, -12.050, -13.387, -14.731, -16.066, -17.402, -18.754, -20.084, -21.423, -22.765, -24.097, -25.436,
-    -26.774, -28.044, -29.315, -30.630,
-)
-PRESETS: dict[str, SensorPreset] = {
-    # KITTI's Velodyne HDL-64E: the elevation / laser-height model fitted on the real frames.
-    "hdl64": SensorPreset(
-        name="hdl64",
-        elevations_deg=tuple(e for e, _ in HDL64E_TABLE),
-        laser_heights=tuple(h for _, h in HDL64E_TABLE),
-        mount_height=1.73,
-        azimuth_res_deg=360.0 / 2083,
-        min_range=2.5,
-        max_range=120.0,
-        range_noise=0.02,
-        dropout=0.02,
-    ),
-    # nuScenes' Velodyne HDL-32E: the elevations measured on the real scans of scene-0523 (median over returns
-    # beyond 2.5 m within 30 deg of sideways, where the motion compensation does not bias them; within 0.104 deg
-    # of the data sheet's even spread over +10.67 .. -30.67 deg: docs/results/sim2real.md).
-    "hdl32": SensorPreset(
-        name="hdl32",
-        elevations_deg=HDL32E_ELEVATIONS,
-        laser_heights=(0.0,) * 32,
-        mount_height=1.84,
-        azimuth_res_deg=360.0 / 1084,
-        min_range=1.5,
-        max_range=100.0,
-        range_noise=0.02,
-        dropout=0.02,
-    ),
-    # Velodyne VLP-16: 16 lasers over +15 .. -15 deg, 2 deg apart.
-    "vlp16": SensorPreset(
-        name="vlp16",
-        elevations_deg=tuple(float(e) for e in np.linspace(15.0, -15.0, 16)),
-        laser_heights=(0.0,) * 16,
-        mount_height=1.73,
-        azimuth_res_deg=0.2,
-        min_range=1.0,
-        max_range=100.0,
-        range_noise=0.03,
-        dropout=0.02,
-    ),
-}
 _ANGLE_MARGIN = math.radians(0.05)  # widen the culling bounds: rays at the boundary must be tested
 
 

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ragno.data.synthetic.frame import SimObject
+from ragno.data.synthetic.records import SimObject
 from ragno.data.synthetic.materials import M
 from ragno.data.synthetic.raycast import BOX, CYLINDER, Primitives
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ragno.data.synthetic.frame import DISTRACTOR_KINDS, LABELLED_KINDS, SensorPreset, SimConfig, SimObject
+from ragno.data.synthetic.records import DISTRACTOR_KINDS, LABELLED_KINDS, SensorPreset, SimConfig, SimObject
 from ragno.data.synthetic.ground import Ground
 from ragno.data.synthetic.objects import PartList, jitter, object_parts, object_size, pick
 from ragno.data.synthetic.raycast import BOX, Primitives

@@ -29,8 +29,8 @@ import numpy as np
 import torch
 
 from ragno.data.kitti import KittiCalib, KittiObject, format_label_line, lidar_to_camera_boxes
-from ragno.data.synthetic.cache import split_frames, write_atomic, write_text_if_changed
-from ragno.data.synthetic.frame import CameraModel, ObjectLabel, SimConfig, SimFrame
+from ragno.data.synthetic.files import split_frames, write_atomic, write_text_if_changed
+from ragno.data.synthetic.records import CameraModel, ObjectLabel, SimConfig, SimFrame
 
 CAMERA = "image_2"
 #: x of each KITTI camera centre in the rectified frame of camera 0 (m): P_i = K [I | (-x_i, 0, 0)].

@@ -49,8 +49,9 @@ import numpy as np
 
 from ragno.data.errors import DataError
 from ragno.data.nuscenes import DEFAULT_CAMERAS, LIDAR_CHANNEL, NUM_LAYERS, RIDER_ATTRIBUTE
-from ragno.data.synthetic.cache import STATE_DIR, TMP_SUFFIX, split_frames, write_atomic, write_text_if_changed
-from ragno.data.synthetic.frame import SimConfig, SimFrame, SimObject
+from ragno.data.synthetic.files import STATE_DIR, TMP_SUFFIX, split_frames, write_atomic, write_text_if_changed
+from ragno.data.synthetic.lidar import make_sensor
+from ragno.data.synthetic.records import SimConfig, SimFrame, SimObject
 
 #: LIDAR_TOP position on the ego (m, ego frame), as on the nuScenes car; z is the sensor's mount height.
 LIDAR_XY = (0.985793, 0.0)
@@ -190,8 +191,6 @@ class NuScenesWriter:
     format = "nuscenes"
 
     def __init__(self, root: Path, config: SimConfig, version: str = "v1.0-mini", frames_per_scene: int = 10) -> None:
-        from ragno.data.synthetic.lidar import make_sensor  # late: the simulator imports its modules lazily
-
         if config.cameras != "nuscenes":
             raise ValueError(f"NuScenesWriter needs SimConfig(cameras='nuscenes'), got {config.cameras!r}")
         lasers = make_sensor(config).num_layers
