@@ -9,8 +9,8 @@ import math
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.anchors import anchor_spec, assign, decode_squares, encode, grid_iou, make_anchors, square_boxes, square_iou
 from ragno.structures import IGNORE, Boxes
 
@@ -45,9 +45,9 @@ def test_default_anchors_are_the_diagonals_of_the_original_prior_boxes() -> None
     spec = anchor_spec(["Car", "Pedestrian", "Cyclist"])
     assert [round(s, 2) for s, _, _ in spec] == [4.22, 1.0, 1.86]
     assert [(t1, t0) for _, t1, t0 in spec] == [(0.6, 0.45), (0.5, 0.35), (0.5, 0.35)]
-    with pytest.raises(DataError, match="no default anchor for class 'Truck'"):
+    with pytest.raises(ConfigError, match="no default anchor for class 'Truck'"):
         anchor_spec(["Car", "Truck"])
-    with pytest.raises(DataError, match="thresholds"):
+    with pytest.raises(ConfigError, match="thresholds"):
         anchor_spec(["Big"], {"Big": {"size": [1, 1], "matched": 0.3, "unmatched": 0.5}})
 
 

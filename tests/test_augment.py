@@ -21,8 +21,8 @@ from ragno.data.augment import (
     image_boxes,
     jitter_image,
 )
-from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import in_image, project
 from ragno.structures import IGNORE, Boxes, FrameInfo, Sample
 
@@ -444,7 +444,7 @@ def test_jitter_image_hand_computed() -> None:
     ],
 )
 def test_bad_options_are_refused(make) -> None:
-    with pytest.raises(DataError, match="augment option"):
+    with pytest.raises(ConfigError, match="augment option"):
         make()
 
 

@@ -160,14 +160,14 @@ def test_a_split_a_dataset_cannot_have_names_its_entries():
     from hydra import compose, initialize_config_module
 
     from ragno.data.build import split_value
-    from ragno.data.errors import DataError
+    from ragno.errors import ConfigError
 
     with initialize_config_module("ragno.conf", version_base="1.3"):
         kitti = compose("inspect", overrides=["data=kitti", "data.root=/nowhere"])
         nus = compose("inspect", overrides=["data=nuscenes", "data.root=/nowhere"])
     assert split_value(kitti, "train") == "train" and split_value(kitti, "trainval") == "trainval"
     assert split_value(kitti, "/lists/3741.txt") == "/lists/3741.txt"
-    with pytest.raises(DataError, match=r"split=trainval: data=nuscenes has no such split \(data.splits: train, val, test"):
+    with pytest.raises(ConfigError, match=r"split=trainval: data=nuscenes has no such split \(data.splits: train, val, test"):
         split_value(nus, "trainval")
     # nuScenes: scene names, keyframe ranges and sample tokens pass as the split itself
     for entries in ("scene-0523", "scene-0523:30-39", "scene-0523:0-9,0123456789abcdef0123456789abcdef"):

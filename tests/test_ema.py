@@ -12,7 +12,7 @@ import torch
 from conftest import tiny_data_overrides
 from hydra import compose, initialize_config_module
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.tasks.train import ema_decay, run
 
 from factories import Kill
@@ -75,7 +75,7 @@ def test_a_run_killed_and_resumed_continues_the_average(tiny_synthetic_root: Pat
 
 @pytest.mark.parametrize("value", [1, 0, 1.5, -0.1, True, "fast"])
 def test_a_decay_outside_0_1_is_refused(value) -> None:
-    with pytest.raises(DataError, match=r"ema=.*\(0, 1\)"):
+    with pytest.raises(ConfigError, match=r"ema=.*\(0, 1\)"):
         ema_decay(value)
 
 

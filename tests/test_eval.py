@@ -17,13 +17,13 @@ from conftest import tiny_data_overrides, train_tiny
 from omegaconf import OmegaConf
 
 from ragno.cli import main
+from ragno.compose.inference import find_checkpoints, iter_proposals, load_model, loader, model_names
+from ragno.compose.module import boxes_on_grid
 from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_stages
-from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import EvenLayers, EvenPoints
-from ragno.compose.inference import find_checkpoints, iter_proposals, load_model, loader, model_names
+from ragno.errors import CheckpointError, ConfigError
 from ragno.evaluation.metrics import BEVAveragePrecision
-from ragno.compose.module import boxes_on_grid
 from ragno.tasks.evaluate import figure_data, resolve_layers
 
 
@@ -33,9 +33,9 @@ def test_layer_counts_auto_scale_the_papers_to_the_sensor() -> None:
     assert resolve_layers([64, 8], 64) == [64, 8]
     assert resolve_layers(16, 64) == [16]
     assert resolve_layers(None, 64) == [None]
-    with pytest.raises(DataError, match="eval.layers=64 is not in \\[1, 32\\]"):
+    with pytest.raises(ConfigError, match="eval.layers=64 is not in \\[1, 32\\]"):
         resolve_layers([64], 32)
-    with pytest.raises(DataError, match="integers"):
+    with pytest.raises(ConfigError, match="integers"):
         resolve_layers(["x"], 64)
 
 
@@ -68,24 +68,24 @@ def test_models_of_one_preset_are_told_apart_by_their_choices() -> None:
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path, tiny_checkpoint: Path) -> None:
-    with pytest.raises(DataError, match="no such file"):
+    with pytest.raises(CheckpointError, match="no such file"):
         find_checkpoints(str(tmp_path / "nothing"))
-    with pytest.raises(DataError, match="no checkpoints/last.ckpt"):
+    with pytest.raises(CheckpointError, match="no checkpoints/last.ckpt"):
         find_checkpoints(str(tmp_path))
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(DataError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_model(junk)
     # Weights that do not fit the network its config builds (another version of the code).
     ckpt = torch.load(tiny_checkpoint, map_location="cpu", weights_only=False)
     ckpt["ragno"]["config"]["net"]["width"] = 16
     other = tmp_path / "other.ckpt"
     torch.save(ckpt, other)
-    with pytest.raises(DataError, match="weights do not match the network its config builds"):
+    with pytest.raises(CheckpointError, match="weights do not match the network its config builds"):
         load_model(other)
     ckpt["ragno"]["config"]["fusion"] = {"name": "nope", "_target_": "ragno.no_such_module.Fusion"}
     torch.save(ckpt, other)
-    with pytest.raises(DataError, match="does not build with this code"):
+    with pytest.raises(CheckpointError, match="does not build with this code"):
         load_model(other)
 
 

@@ -12,8 +12,8 @@ import torch
 from conftest import tiny_data_overrides
 
 from ragno.cli import main
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiObject, format_label_line, parse_calib
+from ragno.errors import ConfigError, DataError
 from ragno.evaluation.results import box_rule, detections_to_proposals, result_folders
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -157,16 +157,16 @@ def test_folder_lists_layers_and_names_are_checked(tmp_path: Path) -> None:
     assert {f.detector for f in folders} == {tmp_path.name}
     two = result_folders([[str(a)], [str(b)]], None, ["x", "y"])
     assert [(f.detector, f.layers) for f in two] == [("x", None), ("y", None)]
-    for results, layers, names, msg in (
-        ([str(a), str(b)], [64], None, "one layer count per folder"),
-        ([str(a)], [0], None, "positive integers"),
-        ([str(a), str(b)], [8, 8], None, "repeats"),
-        ([str(tmp_path / "nope")], None, None, "not found"),
-        ([[str(a)], [str(b)]], None, ["x"], "1 names for 2"),
-        ([[str(a)], [str(b)]], None, ["x", "x"], "its own name"),
-        ([str(a), [str(b)]], None, None, "mixes"),
+    for results, layers, names, error, msg in (
+        ([str(a), str(b)], [64], None, ConfigError, "one layer count per folder"),
+        ([str(a)], [0], None, ConfigError, "positive integers"),
+        ([str(a), str(b)], [8, 8], None, ConfigError, "repeats"),
+        ([str(tmp_path / "nope")], None, None, DataError, "not found"),
+        ([[str(a)], [str(b)]], None, ["x"], ConfigError, "1 names for 2"),
+        ([[str(a)], [str(b)]], None, ["x", "x"], ConfigError, "its own name"),
+        ([str(a), [str(b)]], None, None, ConfigError, "mixes"),
     ):
-        with pytest.raises(DataError, match=msg):
+        with pytest.raises(error, match=msg):
             result_folders(results, layers, names)
 
 
@@ -175,7 +175,7 @@ def test_box_rules_and_squares_in_the_lidar_frame(predictions: dict[str, Path], 
     plain = tmp_path / "plain"
     plain.mkdir()
     assert box_rule(plain, "auto") == "diagonal" and box_rule(predictions["all"], "diagonal") == "diagonal"
-    with pytest.raises(DataError, match="results_box"):
+    with pytest.raises(ConfigError, match="results_box"):
         box_rule(plain, "square")
     calib = parse_calib(kitti_like_calib)
     objs = [

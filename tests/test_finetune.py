@@ -12,8 +12,8 @@ import torch
 from torch import nn
 
 from ragno.cli import main
-from ragno.data.errors import DataError
 from ragno.compose.inference import init_weights
+from ragno.errors import CheckpointError, ConfigError
 
 from conftest import tiny_data_overrides, train_tiny
 
@@ -136,15 +136,15 @@ def test_init_of_another_network_names_the_first_mismatched_tensors(source_run: 
 
 def test_init_needs_one_checkpoint(source_run: Path, tmp_path: Path) -> None:
     net = nn.Linear(2, 2)
-    with pytest.raises(DataError, match="no such file"):
+    with pytest.raises(CheckpointError, match="no such file"):
         init_weights(net, tmp_path / "nope")
     sweep = tmp_path / "sweep"
     for job in ("0", "1"):
         (sweep / job / "checkpoints").mkdir(parents=True)
         (sweep / job / "checkpoints" / "last.ckpt").write_bytes((source_run / "checkpoints" / "last.ckpt").read_bytes())
-    with pytest.raises(DataError, match="names 2 checkpoints"):
+    with pytest.raises(ConfigError, match="names 2 checkpoints"):
         init_weights(net, sweep)
     bad = tmp_path / "bad.ckpt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(DataError, match="init=.*not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="init=.*not a readable checkpoint"):
         init_weights(net, bad)

@@ -11,7 +11,6 @@ import pytest
 import torch
 from test_layers import expected_rows, synthetic_scan
 
-from ragno.data.errors import DataError
 from ragno.data.kitti import (
     KittiObject,
     KittiReader,
@@ -23,6 +22,7 @@ from ragno.data.kitti import (
     parse_calib,
     parse_label_file,
 )
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import box_corners, project
 from ragno.structures import IGNORE
 
@@ -333,11 +333,11 @@ def test_reader_bad_options(kitti):
         KittiReader(kitti / "nope")
     with pytest.raises(DataError, match=r"ImageSets/val\.txt: KITTI split file not found"):
         KittiReader(kitti, "val")
-    with pytest.raises(DataError, match="data.camera"):
+    with pytest.raises(ConfigError, match="data.camera"):
         KittiReader(kitti, camera="image_9")
-    with pytest.raises(DataError, match="data.layer_method"):
+    with pytest.raises(ConfigError, match="data.layer_method"):
         KittiReader(kitti, layer_method="ring")
-    with pytest.raises(DataError, match="data.class_map"):
+    with pytest.raises(ConfigError, match="data.class_map"):
         KittiReader(kitti, classes=("Car",))  # the default map also names Pedestrian and Cyclist
     assert KittiReader(kitti, classes=("Car",), class_map={"Car": "Car", "Van": "Car"})[0].boxes.label.tolist()[:3] == [
         0, 0, IGNORE,

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_module
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.tasks import learning
 
 
@@ -31,7 +31,7 @@ def test_plan_expands_arms_into_seeds(tmp_path: Path) -> None:
     ev = next(s for s in steps if s.kind == "eval" and s.name == "base")
     assert "eval.layers=[64,16]" in ev.args and any("seed0" in a and "seed1" in a for a in ev.args if a.startswith("ckpt="))
     bad = _cfg(tmp_path / "o", tmp_path / "r", "study.questions.size.arms=[base,nope]")
-    with pytest.raises(DataError, match="nope"):
+    with pytest.raises(ConfigError, match="nope"):
         learning.plan(bad)
 
 
@@ -46,7 +46,7 @@ def test_an_arm_evaluating_another_arms_runs_on_other_data(tmp_path: Path) -> No
     assert not any(s.name.startswith("base_val4") for s in steps if s.kind == "train")
     assert learning.arms(_cfg(tmp_path / "o", tmp_path / "r"))["base_val4"]["seeds"] == [0, 1]
     for src in ("nope", "base_val4"):  # an unknown arm; an arm that itself borrows its runs
-        with pytest.raises(DataError, match=f"runs_of={src}"):
+        with pytest.raises(ConfigError, match=f"runs_of={src}"):
             learning.arms(_cfg(tmp_path / "o", tmp_path / "r", f"+study.arms.again.runs_of={src}"))
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError, DataError
 from ragno.evaluation.metrics import (
     BEVAveragePrecision,
     bev_iou,
@@ -75,7 +75,7 @@ def test_gt_regions_square_and_tight():
     d = 3 * math.cos(math.pi / 4)  # (l/2 + w/2) cos 45
     assert torch.allclose(gt_regions(boxes, "tight"), torch.tensor(
         [[8.0, 1.0, 12.0, 3.0], [9.0, 0.0, 11.0, 4.0], [10 - d, 2 - d, 10 + d, 2 + d]]), atol=1e-5)
-    with pytest.raises(DataError, match="gt_region"):
+    with pytest.raises(ConfigError, match="gt_region"):
         gt_regions(boxes, "round")
 
 
@@ -94,7 +94,7 @@ def test_recall_points():
     assert torch.equal(recall_points("r101"), torch.from_numpy(np.linspace(0.0, 1.0, 101)))  # pycocotools' recThrs
     assert torch.allclose(recall_points("r40"), torch.tensor([i / 40 for i in range(1, 41)], dtype=torch.float64))
     assert torch.allclose(recall_points("r11"), torch.tensor([i / 10 for i in range(11)], dtype=torch.float64))
-    with pytest.raises(DataError, match="interpolation"):
+    with pytest.raises(ConfigError, match="interpolation"):
         recall_points("r7")
 
 
@@ -269,7 +269,7 @@ def test_bad_input_stops_with_a_clear_error():
         m.update([props([], [])], [])
     with pytest.raises(DataError, match="non-finite"):
         m.update([props([(float("nan"), 1.0, 1.0)], [0.5])], [Boxes.empty()])
-    with pytest.raises(DataError, match="iou_threshold"):
+    with pytest.raises(ConfigError, match="iou_threshold"):
         BEVAveragePrecision(iou_threshold=0.0)
 
 
@@ -558,5 +558,5 @@ def test_benchmark_runs_and_reports():
     out = io.StringIO()
     print_report(r, Console(file=out, width=200))
     assert "30 frames x 5 proposals" in out.getvalue()
-    with pytest.raises(DataError, match="frames"):
+    with pytest.raises(ConfigError, match="frames"):
         run(frames=0)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import CheckpointError, DataError
 from ragno.models.backbones import IMAGENET_MEAN, IMAGENET_STD, ResNet18FPN, imagenet_state_dict, load_imagenet_weights
 from ragno.models.fpn import FPNCore
 
@@ -119,21 +119,21 @@ def test_imagenet_errors(tmp_path: Path) -> None:
     sd = torchvision_resnet18_state()
     good = tmp_path / "good.pth"
     torch.save(sd, good)
-    with pytest.raises(DataError, match="shapes do not fit.*width=64"):
+    with pytest.raises(CheckpointError, match="shapes do not fit.*width=64"):
         ResNet18FPN(width=16, weights=good)
     missing = tmp_path / "missing.pth"
     torch.save({k: v for k, v in sd.items() if not k.startswith("layer4.1.")}, missing)
-    with pytest.raises(DataError, match=r"missing.pth: resnet18 entries missing for \['res4.1."):
+    with pytest.raises(CheckpointError, match=r"missing.pth: resnet18 entries missing for \['res4.1."):
         ResNet18FPN(weights=missing)
     odd = tmp_path / "odd.pth"
     torch.save({**sd, "head.weight": torch.zeros(1)}, odd)
-    with pytest.raises(DataError, match=r"odd.pth: not a torchvision resnet18 state dict, unknown keys \['head.weight'\]"):
+    with pytest.raises(CheckpointError, match=r"odd.pth: not a torchvision resnet18 state dict, unknown keys \['head.weight'\]"):
         ResNet18FPN(weights=odd)
-    with pytest.raises(DataError, match="no file"):
+    with pytest.raises(CheckpointError, match="no file"):
         ResNet18FPN(weights=tmp_path / "nowhere.pth")
     junk = tmp_path / "junk.pth"
     junk.write_text("not a checkpoint")
-    with pytest.raises(DataError, match="cannot read"):
+    with pytest.raises(CheckpointError, match="cannot read"):
         ResNet18FPN(weights=junk)
 
 

@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.decode import decode, local_maxima
 
 GRID = BEVGrid(x_range=(0, 8), y_range=(-4, 4), cell=0.25)  # 32 x 32 input cells, output 8 x 8 of 1 m
@@ -66,5 +66,5 @@ def test_batch_and_plateau() -> None:
 def test_wrong_shapes() -> None:
     with pytest.raises(DataError, match="do not fit the grid"):
         decode(torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 4), GRID)
-    with pytest.raises(DataError, match="top_k"):
+    with pytest.raises(ConfigError, match="top_k"):
         decode(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), GRID, top_k=0)

@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.encoders import NDTEncoder, NoEncoder, ndt_inputs
 from ragno.structures import Batch
 
@@ -64,7 +64,7 @@ def test_encoder_shapes_single_voxel_and_empty() -> None:
 def test_bad_features_and_options() -> None:
     with pytest.raises(DataError, match=r"voxel_features must be \[V, 15\]"):
         NDTEncoder(width=8)(_batch(torch.rand(2, 12), torch.ones(2), torch.zeros(2, 3, dtype=torch.long)))
-    with pytest.raises(DataError, match="z_scale"):
+    with pytest.raises(ConfigError, match="z_scale"):
         NDTEncoder(z_scale=0.0)
 
 

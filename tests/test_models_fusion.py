@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.fusion import BEVBranch, ConcatFusion, LateFusion, NoFusion
 
 GRID = BEVGrid(x_range=(0, 16), y_range=(-8, 8), cell=0.25)  # 64 x 64 cells, output 16 x 16
@@ -31,7 +31,7 @@ def test_concat() -> None:
     assert fus.out_channels == (64, 32, 16)
     with pytest.raises(DataError, match=r"lidar features must be \[V, 8\]"):
         fus(torch.rand(30, 16), None, _voxels(), 2)
-    with pytest.raises(DataError, match="fusion=concat needs image and LiDAR"):
+    with pytest.raises(ConfigError, match="fusion=concat needs image and LiDAR"):
         ConcatFusion(16, 0, GRID)
 
 
@@ -42,9 +42,9 @@ def test_none_image_and_lidar() -> None:
     lid = NoFusion("lidar", 16, GRID, width=16, layers=0)
     assert isinstance(lid.branch.mlp, torch.nn.Identity)
     assert _shapes(lid(None, torch.rand(30, 16), _voxels(), 2)) == EXPECTED
-    with pytest.raises(DataError, match="modality must be 'image' or 'lidar'"):
+    with pytest.raises(ConfigError, match="modality must be 'image' or 'lidar'"):
         NoFusion("radar", 16, GRID)
-    with pytest.raises(DataError, match="layers=0 needs per-voxel features of width 16"):
+    with pytest.raises(ConfigError, match="layers=0 needs per-voxel features of width 16"):
         NoFusion("lidar", 15, GRID, width=16, layers=0)
 
 
@@ -53,7 +53,7 @@ def test_late() -> None:
     assert fus.image_branch.core is not fus.lidar_branch.core
     assert [m.in_channels for m in fus.merge] == [128, 64, 32]
     assert _shapes(fus(torch.rand(30, 16), torch.rand(30, 8), _voxels(), 2)) == EXPECTED
-    with pytest.raises(DataError, match="fusion=late needs image and LiDAR"):
+    with pytest.raises(ConfigError, match="fusion=late needs image and LiDAR"):
         LateFusion(0, 8, GRID)
 
 
@@ -81,8 +81,8 @@ def test_base_stride_2_on_a_grid_of_output_stride_2_and_the_mismatch_error() -> 
     coords = torch.tensor([[0, 3, 4], [0, 10, 60], [1, 63, 0]])
     out16, out8, out4 = branch(torch.randn(3, 5), coords, 2)
     assert out4.shape == (2, 8, *grid.out_shape)  # the finest map is the heads' output grid
-    with pytest.raises(DataError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
+    with pytest.raises(ConfigError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
         BEVBranch(5, grid, width=8)
-    with pytest.raises(DataError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
+    with pytest.raises(ConfigError, match=r"voxel.out_stride=2 must equal net.base_stride=4"):
         NoFusion("lidar", 5, grid, width=8)
     assert ConcatFusion(3, 4, grid, width=8, base_stride=2).branch.core.base_stride == 2

@@ -41,7 +41,7 @@ def test_regression_head() -> None:
 def test_regression_head_log_size_code() -> None:
     """net.size=log: the third channel is exp(merged log s): positive, starting at init_side, and
     the same code for (dx, dy) as linear."""
-    from ragno.data.errors import DataError
+    from ragno.errors import ConfigError
 
     torch.manual_seed(0)
     lin = RegressionHead((64, 32, 16), hidden=16, merge="softmax")
@@ -58,7 +58,7 @@ def test_regression_head_log_size_code() -> None:
     a, b = lin(pyr), log(pyr)
     torch.testing.assert_close(b[:, :2], a[:, :2])
     torch.testing.assert_close(b[:, 2], a[:, 2].exp())
-    with pytest.raises(DataError, match="net.size"):
+    with pytest.raises(ConfigError, match="net.size"):
         RegressionHead((64, 32, 16), size="sqrt")
 
 

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError, DataError
 from ragno.models.losses import RPNLoss, focal_loss, regression_loss
 from ragno.models.rpn import RPNOutput
 from ragno.structures import Batch
@@ -121,7 +121,7 @@ def test_missing_targets_and_shape_mismatch() -> None:
         RPNLoss()(pred, _batch(None, None, None))
     with pytest.raises(DataError, match="grid"):
         RPNLoss()(pred, _batch(torch.zeros(1, 1, 4, 4), torch.zeros(1, 3, 4, 4), torch.zeros(1, 4, 4, dtype=torch.bool)))
-    with pytest.raises(DataError, match=">= 0"):
+    with pytest.raises(ConfigError, match=">= 0"):
         RPNLoss(cls_weight=-1)
 
 
@@ -143,5 +143,5 @@ def test_log_size_loss_is_relative() -> None:
     assert loss_for(1.0, 1.25, "log") == pytest.approx(loss_for(4.0, 5.0, "log"), abs=1e-6)
     assert loss_for(1.0, 1.25, "log") == pytest.approx(math.log(1.25) - 0.5 / 9, abs=1e-6)
     assert loss_for(4.0, 5.0, "linear") == pytest.approx(1.0 - 0.5 / 9, abs=1e-6)
-    with pytest.raises(DataError, match="size"):
+    with pytest.raises(ConfigError, match="size"):
         RPNLoss(size="sqrt")

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.models.merge import MERGE_OPS, Merge, merge_max, merge_softmax
 
 
@@ -54,5 +54,5 @@ def test_softmax_keeps_bf16_dtype() -> None:
 def test_callable_and_unknown_name() -> None:
     mean = Merge(lambda s: s.mean(0))
     assert mean(_scales()).flatten().tolist() == [1.0, 1.0]
-    with pytest.raises(DataError, match="merge option must be one of"):
+    with pytest.raises(ConfigError, match="merge option must be one of"):
         Merge("mean")

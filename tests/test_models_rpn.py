@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from ragno.data.collate import collate
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.targets import build_targets
 from ragno.data.voxelize import voxelize
+from ragno.errors import ConfigError
 from ragno.geometry import in_image, project
 from ragno.models.backbones import ResNet18FPN
 from ragno.models.encoders import NDTEncoder, NoEncoder
@@ -95,13 +95,13 @@ def test_unused_encoder_is_left_out() -> None:
 
 
 def test_module_level_errors() -> None:
-    with pytest.raises(DataError, match="uses LiDAR features but encoder=none"):
+    with pytest.raises(ConfigError, match="uses LiDAR features but encoder=none"):
         RAGNORPN(None, NoEncoder(), NoFusion("lidar", 16, GRID, width=16), width=16)
-    with pytest.raises(DataError, match="encoder gives 16 channels, fusion expects lidar_channels=8"):
+    with pytest.raises(ConfigError, match="encoder gives 16 channels, fusion expects lidar_channels=8"):
         RAGNORPN(ResNet18FPN(16), NDTEncoder(GRID, 16), ConcatFusion(16, 8, GRID, 16), width=16)
-    with pytest.raises(DataError, match="lacks attribute 'uses_image'"):
+    with pytest.raises(ConfigError, match="lacks attribute 'uses_image'"):
         RAGNORPN(None, None, torch.nn.Identity())
-    with pytest.raises(DataError, match="voxel.out_stride=2 must equal net.base_stride=4"):
+    with pytest.raises(ConfigError, match="voxel.out_stride=2 must equal net.base_stride=4"):
         build_rpn(grid=BEVGrid(x_range=(0, 16), y_range=(-8, 8), cell=0.25, out_stride=2))
 
 
@@ -120,7 +120,7 @@ def test_module_level_errors() -> None:
     ],
 )
 def test_check_combination_errors(backbone: str, encoder: str | None, fusion: str, modality: str | None, message: str) -> None:
-    with pytest.raises(DataError, match=message):
+    with pytest.raises(ConfigError, match=message):
         check_combination(backbone, encoder, fusion, modality)
 
 
@@ -140,9 +140,9 @@ def test_check_combination_valid() -> None:
 
 
 def test_build_rpn_unknown_names() -> None:
-    with pytest.raises(DataError, match="backbone option must be 'resnet18_fpn' or 'none'"):
+    with pytest.raises(ConfigError, match="backbone option must be 'resnet18_fpn' or 'none'"):
         build_rpn(backbone="vgg", grid=GRID, width=8)
-    with pytest.raises(DataError, match="fusion option must be"):
+    with pytest.raises(ConfigError, match="fusion option must be"):
         build_rpn(fusion="attention", grid=GRID, width=8)
 
 
@@ -169,7 +169,7 @@ def test_regression_merge_options() -> None:
             out = net(batch)
             torch.testing.assert_close(out.heatmap, same.heatmap)
             torch.testing.assert_close(out.regression, expected)
-    with pytest.raises(DataError, match="reg_merge"):
+    with pytest.raises(ConfigError, match="reg_merge"):
         RAGNORPN(None, lid, base.fusion, "softmax", 8, 3, reg_merge="median")
 
 

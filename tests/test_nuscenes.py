@@ -17,9 +17,9 @@ import pytest
 import torch
 from pyquaternion import Quaternion
 
-from ragno.data.errors import DataError
 from ragno.data.nuscenes import NUM_LAYERS, NuScenesReader, category_class, clipped_box2d
 from ragno.data.quaternion import invert_rigid, quaternion_to_matrix, rigid_transform, transform_points, yaw_of
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import box_corners, in_image, project
 from ragno.structures import IGNORE, Sample
 
@@ -246,7 +246,7 @@ def test_classes_subset_and_min_lidar_points(fake: Path) -> None:
     assert r.box_counts["few_lidar_points"] == 1
     assert r[0].dropped_boxes == {"few_lidar_points": 1, "unknown_rider": 0}
     assert b.label.tolist() == [1, 0, IGNORE, IGNORE, IGNORE]
-    with pytest.raises(DataError, match="classes"):
+    with pytest.raises(ConfigError, match="classes"):
         NuScenesReader(fake, classes=("Car", "Van"))
 
 
@@ -296,17 +296,17 @@ def test_splits_inside_a_scene_by_keyframe_range_and_token(tmp_path: Path) -> No
     assert ids(["scene-night:0-1"]) == [] and len(ids(["scene-night:0-1"], day_only=False)) == 2
 
 
-@pytest.mark.parametrize(("entry", "message"), [
-    ("scene-day:0-9", "reaches past the scene's 5 keyframes"),
-    ("scene-day:3-1", "ends before it starts"),
-    ("scene-day:a-b", "FIRST-LAST"),
-    (":0-2", "scene name"),
-    ("ffffffffffffffffffffffffffffffff", "sample token ffff"),
-    ("scene-0001:0-2", "scene-0001"),
+@pytest.mark.parametrize(("entry", "error", "message"), [
+    ("scene-day:0-9", DataError, "reaches past the scene's 5 keyframes"),
+    ("scene-day:3-1", ConfigError, "ends before it starts"),
+    ("scene-day:a-b", ConfigError, "FIRST-LAST"),
+    (":0-2", ConfigError, "scene name"),
+    ("ffffffffffffffffffffffffffffffff", DataError, "sample token ffff"),
+    ("scene-0001:0-2", DataError, "scene-0001"),
 ])
-def test_bad_split_entry_names_it(tmp_path: Path, entry: str, message: str) -> None:
+def test_bad_split_entry_names_it(tmp_path: Path, entry: str, error: type[Exception], message: str) -> None:
     root = _write_fake(tmp_path / "nuscenes", keyframes=5)
-    with pytest.raises(DataError, match=re.escape(message)):
+    with pytest.raises(error, match=re.escape(message)):
         NuScenesReader(root, cameras=("CAM_FRONT",), scenes=[entry])
 
 

@@ -7,9 +7,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_module
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.voxelize import voxelize
+from ragno.errors import ConfigError
 from ragno.models.pfn import NUM_PFN_INPUTS, PFNEncoder, pfn_inputs, pillar_keep, pillar_max
 from ragno.structures import Batch, Boxes
 
@@ -137,14 +137,14 @@ def test_cap_in_the_encoder_is_counted_and_zeroes_dropped_pillars() -> None:
     enc.eval()
     enc(batch)
     assert enc.num_dropped == v - 20  # the test cap
-    with pytest.raises(DataError, match="max_pillars"):
+    with pytest.raises(ConfigError, match="max_pillars"):
         PFNEncoder(GRID, max_pillars=[0, 5])
 
 
 def test_without_grouped_points_is_a_clear_error() -> None:
     batch = _batch(torch.tensor([[1.0, 0.0, -1.0, 0.5]]))
     batch.grouped_points = batch.grouped_mask = None
-    with pytest.raises(DataError, match="voxel.max_group"):
+    with pytest.raises(ConfigError, match="voxel.max_group"):
         PFNEncoder(GRID)(batch)
 
 
@@ -157,5 +157,5 @@ def test_pfn_in_r_agno_rpn_and_its_config() -> None:
     assert cfg.voxel.max_group == 32 and cfg.encoder.name == "pfn" and cfg.arch.name == "rpn"
     net = build_network(cfg)
     assert isinstance(net.encoder, PFNEncoder) and net.encoder.out_channels == 8
-    with pytest.raises(DataError, match="encoder=pfn needs each voxel's raw points"):
+    with pytest.raises(ConfigError, match="encoder=pfn needs each voxel's raw points"):
         build_network(bad)

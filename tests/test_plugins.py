@@ -13,8 +13,8 @@ import torch
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
-from ragno.data.errors import DataError
 from ragno.compose.plugins import ENTRY_POINT_GROUP, PluginWarning, config_dir_entry, discover
+from ragno.errors import ConfigError
 
 # A 64 x 64 grid of 0.125 m cells (output 16 x 16): the whole network runs in well under a second.
 SMALL = ["voxel.x_range=[0.0,8.0]", "voxel.y_range=[-4.0,4.0]", "voxel.cell=0.125", "scale=cpu", "net.width=8"]
@@ -168,7 +168,7 @@ def test_plugin_encoder_without_max_group_names_the_option(pointnet) -> None:
         cfg = compose("train", overrides=["model=cam3d_few", "encoder=pointnet", *SMALL])
     assert cfg.voxel.max_group is None
     # The composed config is refused when the network is built, before any data is read ...
-    with pytest.raises(DataError, match=r"encoder=pointnet needs .*voxel\.max_group"):
+    with pytest.raises(ConfigError, match=r"encoder=pointnet needs .*voxel\.max_group"):
         build_network(cfg)
     # ... and the encoder itself refuses a batch without grouped points.
     with initialize_config_module("ragno.conf", version_base="1.3"):
@@ -176,5 +176,5 @@ def test_plugin_encoder_without_max_group_names_the_option(pointnet) -> None:
     net = build_network(grouped)
     batch = _batch(cfg, grid_from_config(cfg))
     assert batch.grouped_points is None
-    with pytest.raises(DataError, match=r"voxel\.max_group"):
+    with pytest.raises(ConfigError, match=r"voxel\.max_group"):
         net(batch)

@@ -13,8 +13,8 @@ from hydra import compose, initialize_config_module
 
 from ragno.bench.model import random_batch
 from ragno.compose.build import build_module, build_network
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.anchors import assign
 from ragno.models.pfn import PFNEncoder
@@ -72,7 +72,7 @@ def test_backbone_maps_and_padding_of_other_grids() -> None:
     grid = BEVGrid(x_range=(0.0, 50.0), y_range=(-25.0, 25.0), cell=0.5, out_stride=2)
     out = _net(grid)(_batch(grid))
     assert out.cls.shape == (1, 3, 50, 50)
-    with pytest.raises(DataError, match="voxel.out_stride must be the head's stride 2"):
+    with pytest.raises(ConfigError, match="voxel.out_stride must be the head's stride 2"):
         _net(BEVGrid(x_range=(0.0, 32.0), y_range=(-16.0, 16.0), cell=0.5, out_stride=4))
 
 
@@ -158,7 +158,7 @@ def test_loss_with_zero_positives_and_by_hand() -> None:
     # Focal loss values: p = 0.5, target 1 -> 0.25 * 0.25 * log 2; target 0 -> 0.75 * 0.25 * log 2.
     fl = sigmoid_focal_loss(torch.zeros(2), torch.tensor([1.0, 0.0]))
     torch.testing.assert_close(fl, torch.tensor([0.0625, 0.1875]) * math.log(2))
-    with pytest.raises(DataError, match="anchor network"):
+    with pytest.raises(ConfigError, match="anchor network"):
         AnchorLoss()(object(), batch)  # type: ignore[arg-type]
 
 
@@ -193,13 +193,13 @@ def test_presets_compose_and_build() -> None:
 
 
 def test_build_refuses_what_cannot_work() -> None:
-    with pytest.raises(DataError, match="arch=pointpillars is LiDAR-only: backbone=resnet18_fpn"):
+    with pytest.raises(ConfigError, match="arch=pointpillars is LiDAR-only: backbone=resnet18_fpn"):
         build_network(_compose("model=cam_few", "arch=pointpillars"))
-    with pytest.raises(DataError, match="needs a LiDAR voxel encoder"):
+    with pytest.raises(ConfigError, match="needs a LiDAR voxel encoder"):
         build_network(_compose("model=pp_all", "encoder=none"))
-    with pytest.raises(DataError, match="AnchorLoss"):
+    with pytest.raises(ConfigError, match="AnchorLoss"):
         build_module(_compose("model=3d_all", "arch=pointpillars", "voxel.out_stride=2"))
-    with pytest.raises(DataError, match="needs an anchor network"):
+    with pytest.raises(ConfigError, match="needs an anchor network"):
         build_module(_compose("model=3d_all", "loss._target_=ragno.models.pointpillars.AnchorLoss"))
     # Any voxel encoder works in the PP network (NDT features instead of the PFN).
     net = build_network(_compose("model=pp_all", "encoder=ndt", "net.width=8"))
@@ -224,7 +224,7 @@ def test_step_schedule_and_the_one_cycle_default() -> None:
     assert rpn.schedule is None and rpn.one_cycle  # optim.one_cycle decides, as before
     const = build_module(_compose("model=3d_all", "net.width=8", "optim.one_cycle=false"))
     assert isinstance(const.configure_optimizers(), torch.optim.Adam)
-    with pytest.raises(DataError, match="optim.schedule must be one of"):
+    with pytest.raises(ConfigError, match="optim.schedule must be one of"):
         build_module(_compose("model=3d_all", "optim.schedule=cosine"))
 
 
@@ -232,9 +232,9 @@ def test_decoded_targets_give_ap_one_on_real_kitti(kitti_root: Path, tmp_path: P
     # Every real KITTI frame under $RAGNO_REAL_DATA, through the pipeline and the PP paper grid:
     # the perfect logits of the anchor assignment decode (squares, NMS) to AP 1 for every class
     # present, as validation scores them (class boxes centred off the grid ignored).
+    from ragno.compose.module import boxes_on_grid
     from ragno.data.build import build_dataset, grid_from_config
     from ragno.data.collate import collate
-    from ragno.compose.module import boxes_on_grid
 
     from factories import all_kitti_frames_split
 

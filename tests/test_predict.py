@@ -17,12 +17,13 @@ from conftest import tiny_data_overrides
 from hydra import compose, initialize_config_module
 
 from ragno.cli import main
+from ragno.compose.inference import iter_proposals, load_model, loader
 from ragno.data.build import build_reader, build_voxelizer, eval_stages
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader, objects_to_boxes, parse_calib, parse_label_file
 from ragno.data.nuscenes import NuScenesCalib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import EvenLayers, EvenPoints
+from ragno.errors import ConfigError, DataError
 from ragno.evaluation.export import (
     GroundEstimate,
     camera_transform,
@@ -33,11 +34,10 @@ from ragno.evaluation.export import (
     proposal_cuboids,
 )
 from ragno.geometry import box_corners, project
-from ragno.compose.inference import iter_proposals, load_model, loader
 from ragno.models.decode import Proposals
+from ragno.pictures.viz import LEGEND_HEIGHT, PREDICT_PX_PER_M, TITLE_HEIGHT
 from ragno.structures import Boxes, FrameInfo
 from ragno.tasks.predict import predict_dataset
-from ragno.pictures.viz import LEGEND_HEIGHT, PREDICT_PX_PER_M, TITLE_HEIGHT
 
 # ---------------------------------------------------------------- export geometry
 
@@ -66,7 +66,7 @@ def test_ground_is_a_low_quantile_of_the_points_in_each_square_else_the_fallback
     assert g[1].item() == pytest.approx(-1.73) and g[2].item() == pytest.approx(-1.73)  # 2 and 0 points: fallback
     g = ground_under_squares(pts, torch.tensor([[30.0, 5.0]]), torch.tensor([1.0]), GroundEstimate(quantile=0.0, min_points=2))
     assert g[0].item() == pytest.approx(-1.2)
-    with pytest.raises(DataError, match="ground.quantile"):
+    with pytest.raises(ConfigError, match="ground.quantile"):
         GroundEstimate(quantile=1.5)
 
 
@@ -76,7 +76,7 @@ def test_cuboids_stand_on_the_ground_with_the_class_height_and_square_footprint(
     cub = proposal_cuboids(_props([[10.0, 0.0], [20.0, 3.0]], [4.0, 1.0], [0, 1]), pts, heights, GroundEstimate(-1.73, 0.0, 3))
     assert torch.allclose(cub.center, torch.tensor([[10.0, 0.0, -1.6 + 0.75], [20.0, 3.0, -1.73 + 0.9]]))
     assert torch.allclose(cub.size, torch.tensor([[4.0, 4.0, 1.5], [1.0, 1.0, 1.8]]))
-    with pytest.raises(DataError, match="height has no entry for class\\(es\\) \\['Cyclist'\\]"):
+    with pytest.raises(ConfigError, match="height has no entry for class\\(es\\) \\['Cyclist'\\]"):
         class_heights(("Car", "Cyclist"), {"Car": 1.5})
 
 

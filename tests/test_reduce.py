@@ -14,9 +14,9 @@ import torch
 from conftest import tiny_data_overrides
 
 from ragno.cli import main
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader
 from ragno.data.trim import keep_even_layers
+from ragno.errors import ConfigError
 from ragno.tasks.data_reduce import layer_counts, reduce_points
 
 
@@ -110,9 +110,9 @@ def test_uniform_keeps_the_share_drawn_from_the_frame_id() -> None:
 
 
 def test_bad_options_name_themselves(tiny_synthetic_root: Path, tmp_path: Path, capsys) -> None:
-    with pytest.raises(DataError, match="layers=.*outside 1..64"):
+    with pytest.raises(ConfigError, match="layers=.*outside 1..64"):
         layer_counts([0, 8], 64)
-    with pytest.raises(DataError, match="layers=.*list of layer counts"):
+    with pytest.raises(ConfigError, match="layers=.*list of layer counts"):
         layer_counts("eight", 64)
     source = _kitti_root(tiny_synthetic_root)
     base = ["data", "reduce", "data=kitti", f"data.root={source}", "split=val"]

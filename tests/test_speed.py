@@ -8,9 +8,9 @@ import torch
 from hydra import compose, initialize_config_module
 from torch import nn
 
-from ragno.compose.build import build_network
 from ragno.cli import main
-from ragno.data.errors import DataError
+from ragno.compose.build import build_network
+from ragno.errors import ConfigError
 from ragno.models.fpn import FPNCore, FPNHead
 from ragno.models.pointpillars import PillarBackbone
 from ragno.runtime.speed import CallTimes, channels_last_choice, dense_modules, flag, prepare_network
@@ -63,7 +63,7 @@ def test_call_times_summary():
 
 def test_flag_values():
     assert flag(True, "compile") is True and flag(False, "eval.compile") is False
-    with pytest.raises(DataError, match="eval.compile must be true or false, got 'yes'"):
+    with pytest.raises(ConfigError, match="eval.compile must be true or false, got 'yes'"):
         flag("yes", "eval.compile")
 
 
@@ -107,5 +107,5 @@ def test_channels_last_auto_is_on_for_the_cpu_only():
     assert channels_last_choice("auto", "channels_last", "cpu") is True
     assert channels_last_choice("auto", "channels_last", "cuda") is False
     assert channels_last_choice(False, "channels_last", "cpu") is False and channels_last_choice(True, "x", "cuda") is True
-    with pytest.raises(DataError, match="eval.channels_last must be true, false or auto, got 'yes'"):
+    with pytest.raises(ConfigError, match="eval.channels_last must be true, false or auto, got 'yes'"):
         channels_last_choice("yes", "eval.channels_last", "cpu")

@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from ragno.cli import main
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError, DataError
 from ragno.tasks.study import aggregate, findings, findings_table, judge, markdown_table, plan
 
 
@@ -45,7 +45,7 @@ def test_paper_study_plan_has_every_preset_ablation_and_evaluation_over_seeds(tm
     one = plan(_cfg(f"out={tmp_path}", "study.real.root=null", "study.seeds=[4]"))
     assert {s.name for s in one if s.kind == "train"} == {f"{r}/seed4" for r in runs}
     for bad in ("[]", "[0,0]", "[a]"):
-        with pytest.raises(DataError, match="study.seeds"):
+        with pytest.raises(ConfigError, match="study.seeds"):
             plan(_cfg(f"out={tmp_path}", "study.real.root=null", f"study.seeds={bad}"))
 
 
@@ -220,7 +220,7 @@ def test_real_study_plan_trains_three_ways_and_fine_tunes_from_the_same_seed(tmp
 
 
 def test_study_runs_refuse_an_init_that_comes_later(tmp_path: Path) -> None:
-    with pytest.raises(DataError, match=r"study.runs.a.init=b: no run of that name defined before it"):
+    with pytest.raises(ConfigError, match=r"study.runs.a.init=b: no run of that name defined before it"):
         plan(_cfg("study=tiny", f"out={tmp_path}", "study.real.root=null", "+study.runs.a={overrides:['model=3d_all'],init:b}",
                   "+study.runs.b=['model=3d_all']"))
 

@@ -14,9 +14,9 @@ from hydra import compose, initialize_config_module
 
 from ragno.cli import main
 from ragno.data.build import build_reader
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader
 from ragno.data.synthetic.cache import MANIFEST, SyntheticKitti
+from ragno.errors import ConfigError
 
 # Small frames: a 310x94 KITTI camera, 160x90 surround cameras, a coarser azimuth step.
 SIM = ["sim.image_width=310", "sim.image_height=94", "sim.surround_width=160", "sim.surround_height=90", "sim.azimuth_res_deg=0.6"]
@@ -110,9 +110,9 @@ def test_synthetic_kitti_options(tmp_path: Path):
     b = SyntheticKitti(tmp_path, frames=1, val_fraction=0, sim={**small, "image_width": 80}, progress=False)
     assert a.fingerprint != b.fingerprint and a.root != b.root  # another generator config, another folder
     assert SyntheticKitti(tmp_path, frames=1, val_fraction=0, sim=small, progress=False).report.written == 0
-    with pytest.raises(DataError, match="data.num_layers=64 but sensor 'vlp16' has 16 lasers"):
+    with pytest.raises(ConfigError, match="data.num_layers=64 but sensor 'vlp16' has 16 lasers"):
         SyntheticKitti(tmp_path, sensor="vlp16", num_layers=64, sim=small, frames=1)
-    with pytest.raises(DataError, match="only the image_2 camera"):
+    with pytest.raises(ConfigError, match="only the image_2 camera"):
         SyntheticKitti(tmp_path, camera="image_3", sim=small, frames=1)
 
 

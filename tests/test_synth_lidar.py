@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.layers import layers_from_elevation, layers_from_order, rows_are_plausible
 from ragno.data.synthetic import SimConfig
 from ragno.data.synthetic.frame import frame_rng
@@ -18,6 +17,7 @@ from ragno.data.synthetic.lidar import PRESETS, cast_lidar, lidar_rects, make_se
 from ragno.data.synthetic.materials import M
 from ragno.data.synthetic.raycast import BOX, GROUND, cast, rects_from_bounds
 from ragno.data.synthetic.scene import make_scene
+from ragno.errors import ConfigError
 
 
 def _scene(sensor_name: str = "hdl64", seed: int = 0, index: int = 0, **kw):
@@ -186,7 +186,7 @@ def test_custom_elevation_table_and_sky_rows():
     np.testing.assert_allclose(el[s.ring == 0].mean(), 3.0, atol=0.3)
     # A laser pointing almost straight up sees nothing: the scan refuses rather than lose a row.
     scene, sensor = _scene(elevations_deg=(85.0, 0.0, -10.0), azimuth_res_deg=2.0)
-    with pytest.raises(DataError, match="laser rows \\[0\\]"):
+    with pytest.raises(ConfigError, match="laser rows \\[0\\]"):
         scan(scene, sensor, frame_rng(0, 0, "lidar"))
 
 
@@ -233,7 +233,7 @@ def test_nuscenes_object_sizes():
     kitti = np.stack([object_size(rng, "Car") for _ in range(3000)])
     assert cars.mean(0) == pytest.approx((4.61, 2.03, 1.70), abs=0.06)
     assert kitti.mean(0) == pytest.approx((3.88, 1.63, 1.53), abs=0.06)
-    with pytest.raises(DataError, match="object_sizes"):
+    with pytest.raises(ConfigError, match="object_sizes"):
         SimConfig(object_sizes="waymo")
-    with pytest.raises(DataError, match="object_return"):
+    with pytest.raises(ConfigError, match="object_return"):
         SimConfig(object_return=(1.5, 40.0))

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from ragno.data.errors import DataError
 from ragno.data.synthetic import LABELLED_KINDS, SimConfig, simulate_frame
 from ragno.data.synthetic.frame import frame_rng
 from ragno.data.synthetic.lidar import make_sensor
 from ragno.data.synthetic.objects import SIZE_STATS
 from ragno.data.synthetic.raycast import BOX, CYLINDER
 from ragno.data.synthetic.scene import EGO, FRONT_HALF_FOV, footprint, make_scene, overlaps
+from ragno.errors import ConfigError
 
 SMALL = dict(image_width=310, image_height=94)
 
@@ -54,13 +54,13 @@ def test_config_checks_and_fingerprint():
     for bad in (dict(sensor="hdl128"), dict(cameras="fisheye"), dict(image_width=4), dict(num_labelled=(5, 2)),
                 dict(class_weights=(1.0, -1.0, 0.0)), dict(min_distance=60.0), dict(elevations_deg=(1.0, 2.0)),
                 dict(front_fraction=1.5)):
-        with pytest.raises(DataError):
+        with pytest.raises(ConfigError):
             SimConfig(**bad)
     fp = SimConfig().fingerprint()
     assert fp == SimConfig().fingerprint() and len(fp) == 16
     assert len({fp, SimConfig(seed=1).fingerprint(), SimConfig(sensor="vlp16").fingerprint(),
                 SimConfig(class_weights=(0.5, 0.3, 0.2)).fingerprint()}) == 4
-    with pytest.raises(DataError):
+    with pytest.raises(ConfigError):
         simulate_frame(SimConfig(), -1)
     shares = SimConfig().front_share, SimConfig(cameras="nuscenes").front_share, SimConfig(front_fraction=0.1).front_share
     assert shares == (0.7, 0.25, 0.1)

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.nuscenes import NuScenesReader
 from ragno.data.quaternion import quaternion_to_matrix
@@ -31,6 +30,7 @@ from ragno.data.synthetic.cache import (
 )
 from ragno.data.synthetic.write_kitti import calib_text, kitti_calib
 from ragno.data.synthetic.write_nuscenes import matrix_to_quaternion, visibility_token
+from ragno.errors import ConfigError, DataError
 
 # The simulator's LiDAR frame (x forward, y left, z up) -> camera axes (x right, y down, z forward).
 PERM = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -249,7 +249,7 @@ def test_visibility_bins():
 def test_split_frames():
     assert [list(r) for r in split_frames(10, 0.2)] == [list(range(8)), [8, 9]]
     assert [list(r) for r in split_frames(3, 0.2)] == [[0, 1], [2]]
-    with pytest.raises(DataError, match="val_fraction"):
+    with pytest.raises(ConfigError, match="val_fraction"):
         split_frames(3, 1.5)
 
 
@@ -257,14 +257,14 @@ def test_sim_config_options():
     cfg = make_sim_config("nuscenes", None, 4, {"surround_width": 320, "num_labelled": [2, 3]})
     assert (cfg.sensor, cfg.cameras, cfg.seed, cfg.num_labelled) == ("hdl32", "nuscenes", 4, (2, 3))
     assert make_sim_config("kitti", None, 0).sensor == "hdl64"
-    with pytest.raises(DataError, match="sim: unknown simulator option.*'colour'"):
+    with pytest.raises(ConfigError, match="sim: unknown simulator option.*'colour'"):
         make_sim_config("kitti", None, 0, {"colour": 1})
-    with pytest.raises(DataError, match="format='waymo'"):
+    with pytest.raises(ConfigError, match="format='waymo'"):
         make_sim_config("waymo", None, 0)
 
 
 def test_nuscenes_needs_a_32_laser_sensor(tmp_path: Path):
-    with pytest.raises(DataError, match="sensor='hdl64' has 64 lasers.*hdl32"):
+    with pytest.raises(ConfigError, match="sensor='hdl64' has 64 lasers.*hdl32"):
         make_writer("nuscenes", tmp_path, SimConfig(sensor="hdl64", cameras="nuscenes"))
 
 

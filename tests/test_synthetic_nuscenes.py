@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from ragno.data.errors import DataError
 from ragno.data.synthetic.nuscenes_reader import SyntheticNuScenes
+from ragno.errors import ConfigError
 
 SMALL = {"surround_width": 160, "surround_height": 90, "azimuth_res_deg": 0.5}
 
@@ -47,7 +47,7 @@ def test_boxes_without_points_are_dropped_and_counted(cache: Path) -> None:
 
 
 def test_unknown_split_is_refused(cache: Path) -> None:
-    with pytest.raises(DataError, match="train, val and trainval"):
+    with pytest.raises(ConfigError, match="train, val and trainval"):
         _reader(cache, "test")
 
 

@@ -8,9 +8,9 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.targets import TargetBuilder, build_targets, gaussian_radius
+from ragno.errors import ConfigError, DataError
 from ragno.structures import IGNORE, Boxes
 
 GRID = BEVGrid()  # paper grid: 200 x 200 output cells of 0.25 m, x in [0, 50), y in [-25, 25)
@@ -163,7 +163,7 @@ def test_builder_accepts_grid_arguments_and_checks_labels() -> None:
     assert t.heatmap.shape == (2, 100, 100) and t.heatmap[1, 5, 50].item() == 1.0
     with pytest.raises(DataError, match="labels"):
         tb(boxes([[1.0, 0.0, 0]], [PED], [2]))
-    with pytest.raises(DataError, match="min_overlap"):
+    with pytest.raises(ConfigError, match="min_overlap"):
         TargetBuilder(min_overlap=1.5)
 
 

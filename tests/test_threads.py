@@ -7,7 +7,7 @@ import os
 import pytest
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.runtime.threads import apply_cpu_threads, cpu_threads
 
 
@@ -21,7 +21,7 @@ def test_auto_leaves_a_core_per_worker() -> None:
 
 @pytest.mark.parametrize("bad", [0, -1, "many", 1.5, True])
 def test_bad_values_name_the_option(bad) -> None:
-    with pytest.raises(DataError, match="threads must be auto, null or a positive integer"):
+    with pytest.raises(ConfigError, match="threads must be auto, null or a positive integer"):
         cpu_threads(bad, 0)
 
 

@@ -6,7 +6,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from ragno.compose.build import build_network
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.models.fusion import ConcatFusion, LateFusion, NoFusion
 
 PRESETS = {
@@ -53,7 +53,7 @@ def test_command_line_choices_win_over_the_preset():
     ],
 )
 def test_impossible_combinations_fail_naming_the_options(overrides, words):
-    with pytest.raises(DataError) as e:
+    with pytest.raises(ConfigError) as e:
         build_network(train_cfg(*overrides))
     for w in words:
         assert w in str(e.value)

@@ -9,7 +9,6 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from ragno.data.errors import DataError
 from ragno.data.trim import (
     EvenLayers,
     EvenPoints,
@@ -20,6 +19,7 @@ from ragno.data.trim import (
     frame_seed,
     keep_even_layers,
 )
+from ragno.errors import ConfigError
 
 from factories import make_sample
 
@@ -87,7 +87,7 @@ def test_no_trim():
 )
 def test_fractions_are_validated(lo, hi, option):
     for cls in (LayerTrim, UniformTrim):
-        with pytest.raises(DataError, match=option):
+        with pytest.raises(ConfigError, match=option):
             cls(lo, hi)
 
 
@@ -98,9 +98,9 @@ def test_keep_even_layers():
     assert keep_even_layers(64, 64).tolist() == list(range(64))
     assert keep_even_layers(64, 3).tolist() == [0, 21, 42]
     assert keep_even_layers(32, 8).tolist() == [0, 4, 8, 12, 16, 20, 24, 28]
-    with pytest.raises(DataError, match="eval.layers=65"):
+    with pytest.raises(ConfigError, match="eval.layers=65"):
         keep_even_layers(64, 65)
-    with pytest.raises(DataError, match="eval.layers"):
+    with pytest.raises(ConfigError, match="eval.layers"):
         EvenLayers(0)
 
 
@@ -110,7 +110,7 @@ def test_even_layers_same_for_every_frame():
         t = EvenLayers(8)(s, gen(seed))
         assert t.layer.unique().tolist() == [0, 8, 16, 24, 32, 40, 48, 56]
         assert t.points.shape[0] == int((s.layer % 8 == 0).sum()) == s.points.shape[0] - t.dropped["trim"]
-    with pytest.raises(DataError, match="eval.layers=40"):
+    with pytest.raises(ConfigError, match="eval.layers=40"):
         EvenLayers(40)(make_sample(num_layers=32), gen(0))
 
 
@@ -122,7 +122,7 @@ def test_even_points_deterministic_per_frame():
     other = make_sample(num_points=2000, frame_id="000124")
     assert not torch.equal(EvenPoints(8)(other, gen(0)).points, a.points)  # same cloud, other id
     assert frame_seed("000123") == frame_seed("000123") != frame_seed("000124")
-    with pytest.raises(DataError, match="eval.layers=65"):
+    with pytest.raises(ConfigError, match="eval.layers=65"):
         EvenPoints(65)(s, gen(0))
 
 
@@ -130,7 +130,7 @@ def test_eval_trim_factory():
     assert isinstance(eval_trim("layers", 8), EvenLayers) and eval_trim("layers", 8).num_kept == 8
     assert isinstance(eval_trim("uniform", 16), EvenPoints)
     assert eval_trim("layers", None) is None and eval_trim("none", 8) is None
-    with pytest.raises(DataError, match="eval.trim"):
+    with pytest.raises(ConfigError, match="eval.trim"):
         eval_trim("random", 8)
 
 

@@ -15,7 +15,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from ragno.data.errors import DataError
+from ragno.errors import RagnoError
 
 CONFIG_MODULE = "ragno.conf"
 CONFIG_PATH = f"pkg://{CONFIG_MODULE}"
@@ -216,8 +216,8 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
             return None
         try:
             return objective(cfg, task(cfg))
-        except DataError as e:
-            # Bad input stops at the boundary with its own message, not a stack trace.
+        except RagnoError as e:
+            # A bad option, bad data or a bad checkpoint stops at the boundary with its own message, not a stack trace.
             print(f"error: {e}", file=sys.stderr)
             status["rc"] = 2
             record_failure(str(e))

@@ -6,8 +6,8 @@ import pytest
 import torch
 from ragno_pointnet.encoder import NUM_POINT_INPUTS, PointNetEncoder, point_inputs
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.structures import Batch
 
 
@@ -94,7 +94,7 @@ def test_no_voxels_and_single_voxel_in_training() -> None:
 
 def test_missing_grouped_points_names_voxel_max_group() -> None:
     _, _, coords = _random()
-    with pytest.raises(DataError, match=r"voxel\.max_group"):
+    with pytest.raises(ConfigError, match=r"voxel\.max_group"):
         PointNetEncoder(GRID, width=4)(_batch(None, None, coords))
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.models.decode import Proposals
 from ragno.structures import IGNORE, Boxes
@@ -73,7 +73,7 @@ def run(frames: int = 3769, proposals: int = 20, batch_size: int = 8, repeats: i
         "mAP": float}}``; times (s) are medians over ``repeats``.
     """
     if frames < 1 or proposals < 1 or batch_size < 1 or repeats < 1:
-        raise DataError(f"bench metric: frames, proposals, batch_size and repeats must be >= 1, got "
+        raise ConfigError(f"bench metric: frames, proposals, batch_size and repeats must be >= 1, got "
                         f"{frames}, {proposals}, {batch_size}, {repeats}")
     dev = torch.device(device)
     ps, ts, dcs = synthetic_frames(frames, proposals, seed)

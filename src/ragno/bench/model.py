@@ -36,8 +36,8 @@ from torch import Tensor, nn
 
 from ragno.bench.flops import component_rows, count_flops, gflops, measure_limits, percent, rate, run_times, sync
 from ragno.data.build import grid_from_config
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.runtime.speed import channels_last_choice, prepare_network
 from ragno.structures import Batch, Boxes
 
@@ -436,7 +436,7 @@ def run_from_config(cfg: DictConfig, overrides: Sequence[str] | None = None) -> 
     if isinstance(others, str):
         others = [others]
     if not isinstance(others, (list, tuple, ListConfig)):
-        raise DataError(f"compare must be a preset or a list of presets (e.g. compare=[cam_few]), got {others!r}")
+        raise ConfigError(f"compare must be a preset or a list of presets (e.g. compare=[cam_few]), got {others!r}")
     if overrides is None:
         from hydra.core.hydra_config import HydraConfig
 

@@ -40,11 +40,11 @@ from omegaconf import DictConfig
 
 from ragno.data.build import build_dataset, split_label
 from ragno.data.collate import collate
-from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset, Stage, sample_generator, split_key
 from ragno.data.sampler import EpochSampler
-from ragno.structures import Batch, ProcessedSample
+from ragno.errors import ConfigError, DataError
 from ragno.runtime.threads import apply_cpu_threads
+from ragno.structures import Batch, ProcessedSample
 
 CLOCKS = ("cpu", "wall")
 
@@ -182,14 +182,14 @@ def _frames(b: DictConfig, available: int, split: str) -> int:
     if frames is None:
         return min(available, int(b.get("max_frames", 50)))
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-        raise DataError(f"bench.frames must be a positive integer or null (all of the split, at most bench.max_frames), got {frames!r}")
+        raise ConfigError(f"bench.frames must be a positive integer or null (all of the split, at most bench.max_frames), got {frames!r}")
     return min(frames, available)
 
 
 def _positive(b: DictConfig, key: str, default: int) -> int:
     value = b.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise DataError(f"bench.{key} must be a positive integer, got {value!r}")
+        raise ConfigError(f"bench.{key} must be a positive integer, got {value!r}")
     return int(value)
 
 
@@ -201,11 +201,11 @@ def run(cfg: DictConfig, progress: Callable[[int, int], Any] | None = None) -> d
     b = cfg.bench
     clock = str(b.get("clock", "cpu"))
     if clock not in CLOCKS:
-        raise DataError(f"bench.clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+        raise ConfigError(f"bench.clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
     repeats = _positive(b, "repeats", 2)
     batch_size = int(cfg.data.loader.batch_size)
     if batch_size < 1:
-        raise DataError(f"data.loader.batch_size must be >= 1, got {batch_size}")
+        raise ConfigError(f"data.loader.batch_size must be >= 1, got {batch_size}")
     saved_threads = torch.get_num_threads()
     try:
         threads = apply_cpu_threads(b.get("threads", 1), 0, "bench.threads")
@@ -279,7 +279,7 @@ def run(cfg: DictConfig, progress: Callable[[int, int], Any] | None = None) -> d
         gpu = b.get("gpu_samples_per_s")
         if gpu is not None:
             if isinstance(gpu, bool) or not isinstance(gpu, (int, float)) or gpu <= 0:
-                raise DataError(f"bench.gpu_samples_per_s must be a positive number (samples/s of a GPU trainer) or null, got {gpu!r}")
+                raise ConfigError(f"bench.gpu_samples_per_s must be a positive number (samples/s of a GPU trainer) or null, got {gpu!r}")
             if rate:
                 result["workers"].append({"trainer": "a GPU trainer, bench.gpu_samples_per_s", "samples_per_s": float(gpu),
                                           "workers": workers_needed(float(gpu), rate)})

@@ -24,10 +24,10 @@ from typing import Any, Callable
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.io import read_point_file
 from ragno.data.voxelize import voxelize
+from ragno.errors import ConfigError, DataError
 
 GROUP = 32
 #: z range given to spconv (m); it must enclose every point, which the benchmark checks.
@@ -98,7 +98,7 @@ def run(root: str, threads: int = 1, repeats: int = 20, spconv: bool = True) -> 
         DataError: no scans under ``root/training/velodyne``, or an unreadable scan.
     """
     if repeats < 1 or threads < 1:
-        raise DataError(f"repeats and threads must be >= 1, got repeats={repeats} threads={threads}")
+        raise ConfigError(f"repeats and threads must be >= 1, got repeats={repeats} threads={threads}")
     root_path = Path(root)
     scans = sorted((root_path / "training" / "velodyne").glob("*.bin"))
     if not scans:

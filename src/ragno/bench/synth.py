@@ -13,6 +13,7 @@ import time
 from typing import Any
 
 from ragno.data.synthetic import SimConfig, simulate_frame
+from ragno.errors import ConfigError
 
 STAGES = ("scene", "lidar", "cameras", "labels")
 
@@ -31,7 +32,7 @@ def run(frames: int = 10, sensor: str = "hdl64", cameras: str = "kitti", seed: i
         stage), ``wall_s`` (mean), and ``fps_per_core`` = frames / total CPU seconds.
     """
     if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
+        raise ConfigError(f"frames must be >= 1, got {frames}")
     cfg = SimConfig(seed=seed, sensor=sensor, cameras=cameras, **config)
     simulate_frame(cfg, frames)  # warm-up: imports, cached pixel rays
     cpu, wall, points, pixels = [], [], [], []

@@ -8,13 +8,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from ragno.compose.module import RPNModule
 from ragno.data.build import grid_from_config
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.models.heads import PRIOR
 from ragno.models.losses import RPNLoss
 from ragno.models.rpn import RAGNORPN, check_combination
-from ragno.compose.module import RPNModule
 
 #: ``optim.schedule`` choices (``RPNModule.configure_optimizers``); null: ``optim.one_cycle`` decides.
 SCHEDULES = ("one_cycle", "step", "constant")
@@ -46,7 +46,7 @@ def _arch(cfg: DictConfig) -> DictConfig | None:
 def _encoder(cfg: DictConfig, grid: BEVGrid, name: str) -> nn.Module | None:
     encoder = _component(cfg.encoder, grid=grid)
     if getattr(encoder, "needs_grouped_points", False) and cfg.voxel.get("max_group") is None:
-        raise DataError(f"encoder={name} needs each voxel's raw points: set voxel.max_group (e.g. voxel.max_group=32)")
+        raise ConfigError(f"encoder={name} needs each voxel's raw points: set voxel.max_group (e.g. voxel.max_group=32)")
     return encoder
 
 
@@ -54,7 +54,7 @@ def build_anchor_network(cfg: DictConfig) -> nn.Module:
     """The network of ``cfg.arch`` (e.g. ``arch=pointpillars``) on the config's encoder and grid.
 
     Raises:
-        DataError: an image backbone or a fusion is chosen (the anchor networks are LiDAR-only), or
+        ConfigError: an image backbone or a fusion is chosen (the anchor networks are LiDAR-only), or
             there is no LiDAR encoder.
     """
     arch = _arch(cfg)
@@ -62,13 +62,13 @@ def build_anchor_network(cfg: DictConfig) -> nn.Module:
     names = {g: cfg[g].get("name", "?") if cfg.get(g) is not None else "none" for g in ("backbone", "encoder", "fusion")}
     which = arch.get("name", "?")
     if names["backbone"] not in ("none", None):
-        raise DataError(
+        raise ConfigError(
             f"arch={which} is LiDAR-only: backbone={names['backbone']} would not be used; set backbone=none (model=pp_all does)"
         )
     if names["fusion"] not in ("none", None):
-        raise DataError(f"arch={which} has no fusion: fusion={names['fusion']} would not be used; set fusion=none (model=pp_all does)")
+        raise ConfigError(f"arch={which} has no fusion: fusion={names['fusion']} would not be used; set fusion=none (model=pp_all does)")
     if names["encoder"] in ("none", None):
-        raise DataError(f"arch={which} needs a LiDAR voxel encoder: set encoder=pfn (model=pp_all does) or encoder=ndt")
+        raise ConfigError(f"arch={which} needs a LiDAR voxel encoder: set encoder=pfn (model=pp_all does) or encoder=ndt")
     grid = grid_from_config(cfg)
     encoder = _encoder(cfg, grid, names["encoder"])
     return _component(arch, encoder=encoder, grid=grid, classes=list(cfg.data.classes))
@@ -79,7 +79,7 @@ def build_network(cfg: DictConfig) -> nn.Module:
     R-AGNO-RPN from backbone + encoder + fusion + merge, with matching channels.
 
     Raises:
-        DataError: a combination that cannot work, naming the options.
+        ConfigError: a combination that cannot work, naming the options.
     """
     if _arch(cfg) is not None:
         return build_anchor_network(cfg)
@@ -97,7 +97,7 @@ def build_network(cfg: DictConfig) -> nn.Module:
         grid=grid,
     )
     if fusion is None:
-        raise DataError(f"fusion={names['fusion']} has no _target_")
+        raise ConfigError(f"fusion={names['fusion']} has no _target_")
     return RAGNORPN(
         backbone, encoder, fusion, merge=merge, width=int(cfg.net.width), num_classes=len(cfg.data.classes),
         size=str(cfg.net.get("size", "linear")), prior=float(cfg.net.get("prior", PRIOR)),
@@ -117,17 +117,17 @@ def build_module(cfg: DictConfig) -> RPNModule:
     try:
         module = _rpn_module(cfg, network, loss, classes, frozen)
     except ValueError as e:  # a freeze= name the network does not have
-        raise DataError(f"freeze={list(frozen)}: {e}") from None
+        raise ConfigError(f"freeze={list(frozen)}: {e}") from None
     optim = cfg.optim
     schedule = optim.get("schedule")
     if schedule is not None and str(schedule) not in SCHEDULES:
-        raise DataError(f"optim.schedule must be one of {', '.join(SCHEDULES)} (or null: optim.one_cycle decides), got {schedule!r}")
+        raise ConfigError(f"optim.schedule must be one of {', '.join(SCHEDULES)} (or null: optim.one_cycle decides), got {schedule!r}")
     # Set after construction: RPNModule.configure_optimizers reads them (None = optim.one_cycle's choice).
     module.schedule = None if schedule is None else str(schedule)
     module.step_epochs = int(optim.get("step_epochs", 15))
     module.gamma = float(optim.get("gamma", 0.8))
     if module.step_epochs < 1 or not 0.0 < module.gamma <= 1.0:
-        raise DataError(f"optim.step_epochs must be >= 1 and optim.gamma in (0, 1], got {module.step_epochs}, {module.gamma}")
+        raise ConfigError(f"optim.step_epochs must be >= 1 and optim.gamma in (0, 1], got {module.step_epochs}, {module.gamma}")
     module.run_config = OmegaConf.to_container(cfg, resolve=True)
     return module
 
@@ -165,9 +165,9 @@ def _check_loss(network: nn.Module, loss: nn.Module, cfg: DictConfig) -> None:
 
     target = cfg.loss.get("_target_", "?")
     if isinstance(network, PointPillars) and not isinstance(loss, AnchorLoss):
-        raise DataError(
+        raise ConfigError(
             f"arch=pointpillars trains with loss._target_=ragno.models.pointpillars.AnchorLoss, got {target} "
             "(model=pp_all / pp_few set it)"
         )
     if isinstance(network, RAGNORPN) and isinstance(loss, AnchorLoss):
-        raise DataError(f"loss._target_={target} needs an anchor network (arch=pointpillars), but arch builds R-AGNO-RPN")
+        raise ConfigError(f"loss._target_={target} needs an anchor network (arch=pointpillars), but arch builds R-AGNO-RPN")

@@ -23,8 +23,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torch.utils.data import DataLoader
 
 from ragno.data.collate import collate
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import CheckpointError, ConfigError, RagnoError
 from ragno.models.decode import Proposals
 from ragno.runtime.speed import CallTimes
 from ragno.structures import Batch, ProcessedSample
@@ -78,7 +78,7 @@ def checkpoint_config(ckpt: dict, path: Path) -> DictConfig:
     """The training config stored in (or next to) a checkpoint.
 
     Raises:
-        DataError: neither the checkpoint nor its run directory has one.
+        CheckpointError: neither the checkpoint nor its run directory has one.
     """
     entry = ckpt.get(CKPT_KEY)
     if isinstance(entry, dict) and "config" in entry:
@@ -87,24 +87,24 @@ def checkpoint_config(ckpt: dict, path: Path) -> DictConfig:
         cfg_file = run / ".hydra" / "config.yaml"
         if cfg_file.is_file():
             return OmegaConf.load(cfg_file)
-    raise DataError(f"{path}: the checkpoint has no ragno config and no .hydra/config.yaml was found in its run directory")
+    raise CheckpointError(f"{path}: the checkpoint has no ragno config and no .hydra/config.yaml was found in its run directory")
 
 
 def read_checkpoint(path: Path, option: str = "ckpt") -> dict:
     """The contents of a Lightning checkpoint file (on the CPU).
 
     Raises:
-        DataError: missing or unreadable file, or not a Lightning checkpoint, naming ``option=path``.
+        CheckpointError: missing or unreadable file, or not a Lightning checkpoint, naming ``option=path``.
     """
     if not path.is_file():
-        raise DataError(f"{option}={path}: no such checkpoint file")
+        raise CheckpointError(f"{option}={path}: no such checkpoint file")
     try:
         # A Lightning checkpoint holds loop and callback states besides tensors: not weights-only.
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling error is a bad file for the user
-        raise DataError(f"{option}={path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+        raise CheckpointError(f"{option}={path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-        raise DataError(f"{option}={path}: not a Lightning checkpoint (no state_dict)")
+        raise CheckpointError(f"{option}={path}: not a Lightning checkpoint (no state_dict)")
     return ckpt
 
 
@@ -122,12 +122,13 @@ def init_weights(network: torch.nn.Module, spec: Any) -> Path:
         The checkpoint file read.
 
     Raises:
-        DataError: no single checkpoint, or tensors that do not match the network: the first
+        ConfigError: ``spec`` names several checkpoints.
+        CheckpointError: no checkpoint, or tensors that do not match the network: the first
             mismatched ones named with both shapes, and the missing / unexpected names.
     """
     paths = find_checkpoints(spec, "last")
     if len(paths) != 1:
-        raise DataError(
+        raise ConfigError(
             f"init={spec}: names {len(paths)} checkpoints ({', '.join(map(str, paths[:2]))}, ...); give one file or one run directory"
         )
     path = paths[0]
@@ -144,7 +145,7 @@ def init_weights(network: torch.nn.Module, spec: Any) -> Path:
 
         parts = [f"{some(wrong)}" if wrong else "", f"not there: {some(missing, 3)}" if missing else "",
                  f"not here: {some(extra, 3)}" if extra else ""]
-        raise DataError(f"init={path}: its network does not match this config's: {'; '.join(p for p in parts if p)}")
+        raise CheckpointError(f"init={path}: its network does not match this config's: {'; '.join(p for p in parts if p)}")
     network.load_state_dict(theirs)
     return path
 
@@ -153,7 +154,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
     """Rebuild the network of a ``ragno train`` checkpoint and load its weights.
 
     Raises:
-        DataError: missing or unreadable file, a config the code cannot build, or weights that do not
+        CheckpointError: missing or unreadable file, a config the code cannot build, or weights that do not
             fit the network the config builds (a checkpoint from another ragno version or plugin set).
     """
     from ragno.compose.build import build_module
@@ -163,17 +164,17 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
     cfg = checkpoint_config(ckpt, path)
     try:
         module = build_module(cfg)
-    except DataError as e:
-        raise DataError(f"ckpt={path}: its config does not build with this code: {e}") from e
+    except RagnoError as e:  # a bad option or combination in the checkpoint's config
+        raise CheckpointError(f"ckpt={path}: its config does not build with this code: {e}") from e
     except Exception as e:  # noqa: BLE001 - e.g. a plugin's _target_ that is not installed
-        raise DataError(f"ckpt={path}: its config does not build with this code ({type(e).__name__}: {e})") from e
+        raise CheckpointError(f"ckpt={path}: its config does not build with this code ({type(e).__name__}: {e})") from e
     state = {k: v for k, v in ckpt["state_dict"].items() if not k.startswith("val_metric.")}
     try:
         result = module.load_state_dict(state, strict=False)
     except RuntimeError as e:  # tensors of other shapes
         shapes = [line.strip() for line in str(e).splitlines() if "size mismatch" in line]
         detail = "; ".join(shapes[:2]) + (f" (+{len(shapes) - 2} more)" if len(shapes) > 2 else "")
-        raise DataError(f"ckpt={path}: its weights do not match the network its config builds ({detail or e})") from e
+        raise CheckpointError(f"ckpt={path}: its weights do not match the network its config builds ({detail or e})") from e
     missing = [k for k in result.missing_keys if not k.startswith("val_metric.")]
     if missing or result.unexpected_keys:
         def some(keys: Sequence[str]) -> str:
@@ -182,7 +183,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
         parts = ([f"missing {some(missing)}"] if missing else []) + (
             [f"unexpected {some(result.unexpected_keys)}"] if result.unexpected_keys else []
         )
-        raise DataError(f"ckpt={path}: its weights do not match the network its config builds ({'; '.join(parts)})")
+        raise CheckpointError(f"ckpt={path}: its weights do not match the network its config builds ({'; '.join(parts)})")
     module.eval().to(device)
     return TrainedModel(module=module, cfg=cfg, path=path, name=str(cfg.get("preset", path.stem)))
 
@@ -194,13 +195,14 @@ def find_checkpoints(spec: Any, which: str = "last") -> list[Path]:
     "best"), in sorted path order.
 
     Raises:
-        DataError: nothing given, a path that does not exist, or a directory without checkpoints.
+        ConfigError: nothing given, or an unknown ``which``.
+        CheckpointError: a path that does not exist, or a directory without checkpoints.
     """
     if which not in ("last", "best"):
-        raise DataError(f"eval.checkpoint must be 'last' or 'best', got {which!r}")
+        raise ConfigError(f"eval.checkpoint must be 'last' or 'best', got {which!r}")
     items = list(spec) if isinstance(spec, (list, tuple, ListConfig)) else [spec]
     if not items or any(i is None for i in items):
-        raise DataError("ckpt= names no checkpoint (give a file, a run or sweep directory, or a list [a,b])")
+        raise ConfigError("ckpt= names no checkpoint (give a file, a run or sweep directory, or a list [a,b])")
     out: list[Path] = []
     for item in items:
         p = Path(str(item)).expanduser()
@@ -209,10 +211,10 @@ def find_checkpoints(spec: Any, which: str = "last") -> list[Path]:
         elif p.is_dir():
             found = sorted(p.glob(f"**/checkpoints/{which}.ckpt"))
             if not found:
-                raise DataError(f"ckpt={p}: no checkpoints/{which}.ckpt in this directory or below it")
+                raise CheckpointError(f"ckpt={p}: no checkpoints/{which}.ckpt in this directory or below it")
             out += found
         else:
-            raise DataError(f"ckpt={p}: no such file or directory")
+            raise CheckpointError(f"ckpt={p}: no such file or directory")
     return out
 
 
@@ -260,16 +262,16 @@ def resolve_device(name: str, option: str = "device") -> torch.device:
     """The device an ``option`` names: auto (CUDA when available), cpu, cuda, cuda:N.
 
     Raises:
-        DataError: not a device, or CUDA asked for where there is none.
+        ConfigError: not a device, or CUDA asked for where there is none.
     """
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
         device = torch.device(name)
     except RuntimeError as e:
-        raise DataError(f"{option}={name!r} is not a device (auto, cpu, cuda, cuda:1, ...)") from e
+        raise ConfigError(f"{option}={name!r} is not a device (auto, cpu, cuda, cuda:1, ...)") from e
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise DataError(f"{option}={name}: CUDA is not available on this machine")
+        raise ConfigError(f"{option}={name}: CUDA is not available on this machine")
     return device
 
 
@@ -281,7 +283,7 @@ def autocast(device: torch.device, precision: str):
     if p == "32":
         return contextlib.nullcontext()
     if p not in ("bf16", "16"):
-        raise DataError(f"eval.precision must be 32, bf16 or 16, got {precision!r}")
+        raise ConfigError(f"eval.precision must be 32, bf16 or 16, got {precision!r}")
     return torch.autocast(device.type, dtype=torch.bfloat16 if p == "bf16" else torch.float16)
 
 

@@ -21,8 +21,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import box_corners, in_image, project
 from ragno.structures import IGNORE, Boxes, Sample
 
@@ -48,7 +48,7 @@ def _count(counts: dict[str, int], reason: str, n: int) -> None:
 
 def _check_prob(name: str, p: float) -> float:
     if not 0.0 <= float(p) <= 1.0:
-        raise DataError(f"augment option {name} must be a probability in [0, 1], got {p}")
+        raise ConfigError(f"augment option {name} must be a probability in [0, 1], got {p}")
     return float(p)
 
 
@@ -280,13 +280,13 @@ class LabelCrop:
         min_depth: float = 0.1,
     ) -> None:
         if int(width) < 1 or int(height) < 1:
-            raise DataError(f"augment option LabelCrop width/height must be >= 1 px, got {width} x {height}")
+            raise ConfigError(f"augment option LabelCrop width/height must be >= 1 px, got {width} x {height}")
         if not 0.0 <= float(max_shift) <= 0.5:
-            raise DataError(
+            raise ConfigError(
                 f"augment option LabelCrop max_shift must be in [0, 0.5] (label stays inside), got {max_shift}"
             )
         if not math.isfinite(float(volume_power)):
-            raise DataError(f"augment option LabelCrop volume_power must be finite, got {volume_power}")
+            raise ConfigError(f"augment option LabelCrop volume_power must be finite, got {volume_power}")
         self.width, self.height = int(width), int(height)
         self.volume_power = float(volume_power)
         self.max_shift = float(max_shift)
@@ -380,9 +380,9 @@ class ColorJitter:
     ) -> None:
         for name, v in (("brightness", brightness), ("contrast", contrast), ("saturation", saturation)):
             if not float(v) >= 0.0:
-                raise DataError(f"augment option ColorJitter.{name} must be >= 0, got {v}")
+                raise ConfigError(f"augment option ColorJitter.{name} must be >= 0, got {v}")
         if not 0.0 <= float(hue) <= 0.5:
-            raise DataError(f"augment option ColorJitter.hue must be in [0, 0.5] turns, got {hue}")
+            raise ConfigError(f"augment option ColorJitter.hue must be in [0, 0.5] turns, got {hue}")
         self.brightness, self.contrast, self.saturation, self.hue = map(float, (brightness, contrast, saturation, hue))
         self.p = _check_prob("ColorJitter.p", p)
 
@@ -413,7 +413,7 @@ class Augment:
         self.stages = list(stages) if stages is not None else []
         for i, s in enumerate(self.stages):
             if not callable(s):
-                raise DataError(f"augment option stages[{i}] is not a stage (a callable), got {s!r}")
+                raise ConfigError(f"augment option stages[{i}] is not a stage (a callable), got {s!r}")
 
     def __call__(self, sample: Sample, generator: torch.Generator) -> Sample:
         for stage in self.stages:

@@ -11,13 +11,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from ragno.data.datamodule import RagnoDataModule
-from ragno.data.errors import DataError
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
 from ragno.data.kitti import is_split_file
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
 from ragno.data.targets import TargetBuilder
 from ragno.data.voxelize import Voxelizer
+from ragno.errors import ConfigError
 
 
 def grid_from_config(cfg: DictConfig) -> BEVGrid:
@@ -44,7 +44,7 @@ def split_value(cfg: DictConfig, split: str) -> Any:
     (``scene-0523:30-39``).
 
     Raises:
-        DataError: a split the dataset cannot have, naming its entries.
+        ConfigError: a split the dataset cannot have, naming its entries.
     """
     data = cfg.data
     split = str(split)
@@ -57,7 +57,7 @@ def split_value(cfg: DictConfig, split: str) -> Any:
     elif bool(kind):
         return split
     hint = " or scene entries such as scene-0523:30-39" if kind == "scenes" else ""
-    raise DataError(
+    raise ConfigError(
         f"split={split}: data={data.get('name', '?')} has no such split (data.splits: {', '.join(map(str, data.splits))}{hint}; "
         "add one with data.splits.NAME=...)"
     )

@@ -8,9 +8,9 @@ import lightning as L
 from torch.utils.data import DataLoader, Sampler
 
 from ragno.data.collate import collate
-from ragno.data.errors import DataError
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
 from ragno.data.sampler import EpochSampler
+from ragno.errors import ConfigError
 from ragno.structures import Boxes, Sample, Targets, Voxels
 
 ReaderFactory = Callable[[], Reader]
@@ -54,9 +54,9 @@ class RagnoDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         if batch_size < 1 or val_batch_size < 1:
-            raise DataError(f"data.loader.batch_size and val_batch_size must be >= 1, got {batch_size}, {val_batch_size}")
+            raise ConfigError(f"data.loader.batch_size and val_batch_size must be >= 1, got {batch_size}, {val_batch_size}")
         if num_workers < 0:
-            raise DataError(f"data.loader.num_workers must be >= 0, got {num_workers}")
+            raise ConfigError(f"data.loader.num_workers must be >= 0, got {num_workers}")
         self._factories = {"train": train_reader, "val": val_reader, "test": test_reader}
         self.train_stages = list(train_stages)
         self.eval_stages = list(eval_stages)
@@ -76,7 +76,7 @@ class RagnoDataModule(L.LightningDataModule):
         if split not in self.datasets:
             factory = self._factories.get(split)
             if factory is None:
-                raise DataError(f"data.{split} is not configured for this dataset")
+                raise ConfigError(f"data.{split} is not configured for this dataset")
             train = split == "train"
             self.datasets[split] = PipelineDataset(
                 factory(),

@@ -1,5 +1,6 @@
-"""Errors raised at the data boundary."""
+"""Errors raised at the data boundary: ``DataError`` (defined in :mod:`ragno.errors`, re-exported here
+where plugins and older code import it)."""
 
+from ragno.errors import DataError
 
-class DataError(ValueError):
-    """Bad input data: the message names the file or option and what is wrong."""
+__all__ = ["DataError"]

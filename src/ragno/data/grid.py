@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ragno.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class BEVGrid:
@@ -29,11 +31,11 @@ class BEVGrid:
         object.__setattr__(self, "x_range", tuple(float(v) for v in self.x_range))
         object.__setattr__(self, "y_range", tuple(float(v) for v in self.y_range))
         if not (self.x_range[1] > self.x_range[0] and self.y_range[1] > self.y_range[0]):
-            raise ValueError(f"grid ranges must be increasing, got x {self.x_range} y {self.y_range}")
+            raise ConfigError(f"grid ranges must be increasing, got x {self.x_range} y {self.y_range}")
         if self.cell <= 0 or self.out_stride < 1:
-            raise ValueError(f"grid cell must be > 0 and out_stride >= 1, got {self.cell}, {self.out_stride}")
+            raise ConfigError(f"grid cell must be > 0 and out_stride >= 1, got {self.cell}, {self.out_stride}")
         if self.nx % self.out_stride or self.ny % self.out_stride:
-            raise ValueError(f"grid {self.nx} x {self.ny} is not divisible by out_stride {self.out_stride}")
+            raise ConfigError(f"grid {self.nx} x {self.ny} is not divisible by out_stride {self.out_stride}")
 
     @property
     def nx(self) -> int:

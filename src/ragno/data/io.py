@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import DataError
 
 cv2.setNumThreads(1)
 

@@ -23,9 +23,9 @@ from typing import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.io import read_image, read_point_file, read_text
 from ragno.data.layers import METHODS, recover_layers
+from ragno.errors import ConfigError, DataError
 from ragno.structures import CLASSES, IGNORE, Boxes, FrameInfo, Sample
 
 #: KITTI type -> class name; every other type (Truck, Tram, Misc, Person_sitting, ...) is IGNORE.
@@ -308,7 +308,8 @@ class KittiReader:
         num_layers: lasers of the sensor (HDL-64E: 64).
 
     Raises:
-        DataError: missing root or split file, or a bad option (named as ``data.<option>``).
+        DataError: missing root or split file.
+        ConfigError: a bad option (named as ``data.<option>``).
     """
 
     def __init__(
@@ -331,16 +332,16 @@ class KittiReader:
         if subset is None:
             subset = "testing" if split_path.stem == "test" else "training"
         if subset not in ("training", "testing"):
-            raise DataError(f"data.subset must be 'training' or 'testing', got {subset!r}")
+            raise ConfigError(f"data.subset must be 'training' or 'testing', got {subset!r}")
         if camera not in CAMERAS:
-            raise DataError(f"data.camera must be one of {list(CAMERAS)}, got {camera!r}")
+            raise ConfigError(f"data.camera must be one of {list(CAMERAS)}, got {camera!r}")
         if layer_method not in METHODS:
-            raise DataError(f"data.layer_method must be one of {list(METHODS)}, got {layer_method!r}")
+            raise ConfigError(f"data.layer_method must be one of {list(METHODS)}, got {layer_method!r}")
         self.classes = tuple(classes)
         self.class_map = dict(DEFAULT_CLASS_MAP if class_map is None else class_map)
         bad = {t: c for t, c in self.class_map.items() if c not in self.classes}
         if bad:
-            raise DataError(f"data.class_map maps {bad} to names that are not in data.classes {list(self.classes)}")
+            raise ConfigError(f"data.class_map maps {bad} to names that are not in data.classes {list(self.classes)}")
         self.split_path = split_path
         self.subset_dir = self.root / subset
         self.camera = camera

@@ -35,7 +35,7 @@ import math
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import DataError
 
 log = logging.getLogger(__name__)
 

@@ -42,9 +42,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.io import read_image, read_point_file, read_text
 from ragno.data.quaternion import invert_rigid, quaternion_to_matrix, rigid_transform, transform_points, yaw_of
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import box_corners, in_image, project
 from ragno.structures import IGNORE, Boxes, FrameInfo, Sample
 
@@ -123,7 +123,7 @@ class KeyframeSelection:
         ``scene-0523:7`` (keyframe 7) | a sample token.
 
         Raises:
-            DataError: an empty entry, a malformed range or one whose end lies before its start.
+            ConfigError: an empty entry, a malformed range or one whose end lies before its start.
         """
         entry = str(entry).strip()
         if _TOKEN.fullmatch(entry):
@@ -132,19 +132,19 @@ class KeyframeSelection:
         if not sep:
             name, span = entry, ""
         if not name:
-            raise DataError(f"nuScenes split entry {entry!r}: give a scene name, scene:FIRST-LAST or a sample token")
+            raise ConfigError(f"nuScenes split entry {entry!r}: give a scene name, scene:FIRST-LAST or a sample token")
         if not span:
             return cls(scene=name)
         m = _RANGE.fullmatch(span)
         if m is None:
-            raise DataError(
+            raise ConfigError(
                 f"nuScenes split entry {entry!r}: the keyframe range must read FIRST-LAST, FIRST- or K "
                 "(0-based, inclusive), e.g. scene-0523:0-29"
             )
         first = int(m.group(1))
         last = first if m.group(2) is None else (int(m.group(2)) if m.group(2) else None)
         if last is not None and last < first:
-            raise DataError(f"nuScenes split entry {entry!r}: the range ends before it starts")
+            raise ConfigError(f"nuScenes split entry {entry!r}: the range ends before it starts")
         return cls(scene=name, first=first, last=last)
 
     def keeps(self, index: int) -> bool:
@@ -300,7 +300,8 @@ class NuScenesReader:
 
     Raises:
         DataError: missing folder or table (the message names the file), malformed records,
-            dangling tokens, unknown cameras, scenes or classes.
+            dangling tokens, cameras or scenes that the tables do not have.
+        ConfigError: classes nuScenes does not map to, or a camera named twice.
     """
 
     def __init__(
@@ -319,9 +320,9 @@ class NuScenesReader:
         self.classes = tuple(classes)
         unknown = [c for c in self.classes if c not in ("Car", "Pedestrian", "Cyclist")]
         if unknown:
-            raise DataError(f"classes: nuScenes maps only to Car, Pedestrian, Cyclist; got {unknown}")
+            raise ConfigError(f"classes: nuScenes maps only to Car, Pedestrian, Cyclist; got {unknown}")
         if len(set(self.cameras)) != len(self.cameras) or not self.cameras:
-            raise DataError(f"cameras: need distinct camera channels, got {self.cameras}")
+            raise ConfigError(f"cameras: need distinct camera channels, got {self.cameras}")
         folder = self.root / version
         if not folder.is_dir():
             raise DataError(f"{folder}: nuScenes table folder not found (root {self.root}, version {version!r})")

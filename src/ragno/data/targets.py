@@ -29,8 +29,8 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.structures import IGNORE, Boxes, Targets
 
 
@@ -188,11 +188,11 @@ class TargetBuilder:
             names = {f.name for f in dataclasses.fields(BEVGrid)}
             grid = BEVGrid(**{k: v for k, v in dict(grid).items() if k in names})
         if int(num_classes) < 1:
-            raise DataError(f"targets option num_classes must be >= 1, got {num_classes}")
+            raise ConfigError(f"targets option num_classes must be >= 1, got {num_classes}")
         if not 0.0 < float(min_overlap) < 1.0:
-            raise DataError(f"targets option min_overlap must be in (0, 1), got {min_overlap}")
+            raise ConfigError(f"targets option min_overlap must be in (0, 1), got {min_overlap}")
         if int(min_radius) < 0:
-            raise DataError(f"targets option min_radius must be >= 0, got {min_radius}")
+            raise ConfigError(f"targets option min_radius must be >= 0, got {min_radius}")
         self.grid = grid
         self.num_classes = int(num_classes)
         self.min_overlap = float(min_overlap)

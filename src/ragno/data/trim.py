@@ -23,7 +23,7 @@ import zlib
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.structures import Sample
 
 REASON = "trim"
@@ -32,9 +32,9 @@ REASON = "trim"
 def _check_fractions(min_fraction: float, max_fraction: float, option: str) -> tuple[float, float]:
     lo, hi = float(min_fraction), float(max_fraction)
     if not 0.0 < lo <= 1.0:
-        raise DataError(f"{option}.min_fraction must be in (0, 1], got {min_fraction}")
+        raise ConfigError(f"{option}.min_fraction must be in (0, 1], got {min_fraction}")
     if not lo <= hi <= 1.0:
-        raise DataError(f"{option}.max_fraction must be in [min_fraction={lo}, 1], got {max_fraction}")
+        raise ConfigError(f"{option}.max_fraction must be in [min_fraction={lo}, 1], got {max_fraction}")
     return lo, hi
 
 
@@ -113,10 +113,10 @@ def keep_even_layers(num_layers: int, num_kept: int) -> Tensor:
     64 -> 32 keeps every other layer (0, 2, ..., 62); 64 -> 8 every 8th (0, 8, ..., 56).
 
     Raises:
-        DataError: ``num_kept`` not in [1, num_layers] (named ``eval.layers``).
+        ConfigError: ``num_kept`` not in [1, num_layers] (named ``eval.layers``).
     """
     if not 1 <= num_kept <= num_layers:
-        raise DataError(f"eval.layers={num_kept} must be between 1 and the sensor's num_layers={num_layers}")
+        raise ConfigError(f"eval.layers={num_kept} must be between 1 and the sensor's num_layers={num_layers}")
     return torch.arange(num_kept, dtype=torch.long) * num_layers // num_kept
 
 
@@ -128,7 +128,7 @@ def frame_seed(frame_id: str) -> int:
 class _EvalTrim:
     def __init__(self, num_kept: int) -> None:
         if int(num_kept) < 1:
-            raise DataError(f"eval.layers must be at least 1, got {num_kept}")
+            raise ConfigError(f"eval.layers must be at least 1, got {num_kept}")
         self.num_kept = int(num_kept)
 
     def __repr__(self) -> str:
@@ -160,10 +160,10 @@ def eval_trim(trim: str, layers: int | None) -> EvenLayers | EvenPoints | None:
     (None: keep everything).
 
     Raises:
-        DataError: unknown ``eval.trim``.
+        ConfigError: unknown ``eval.trim``.
     """
     if trim not in ("layers", "uniform", "none"):
-        raise DataError(f"eval.trim must be 'layers', 'uniform' or 'none', got {trim!r}")
+        raise ConfigError(f"eval.trim must be 'layers', 'uniform' or 'none', got {trim!r}")
     if layers is None or trim == "none":
         return None
     return EvenLayers(layers) if trim == "layers" else EvenPoints(layers)

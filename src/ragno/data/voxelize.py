@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.geometry import project
 from ragno.structures import Sample, Voxels
 
@@ -255,7 +256,7 @@ class Voxelizer:
     ) -> None:
         self.grid = BEVGrid(tuple(x_range), tuple(y_range), float(cell), int(out_stride))
         if max_group is not None and int(max_group) < 1:
-            raise ValueError(f"max_group must be >= 1 or None, got {max_group}")
+            raise ConfigError(f"max_group must be >= 1 or None, got {max_group}")
         self.max_group = int(max_group) if max_group is not None else None
 
     def __call__(self, sample: Sample) -> Voxels:

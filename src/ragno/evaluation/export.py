@@ -31,9 +31,9 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiCalib, KittiObject, format_label_line, lidar_to_camera_boxes
 from ragno.data.nuscenes import NuScenesCalib
+from ragno.errors import ConfigError, DataError
 from ragno.geometry import box_corners
 from ragno.models.decode import Proposals
 from ragno.structures import Boxes, FrameInfo
@@ -67,9 +67,9 @@ class GroundEstimate:
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.quantile) <= 1.0:
-            raise DataError(f"ground.quantile must be in [0, 1], got {self.quantile}")
+            raise ConfigError(f"ground.quantile must be in [0, 1], got {self.quantile}")
         if int(self.min_points) < 1:
-            raise DataError(f"ground.min_points must be at least 1, got {self.min_points}")
+            raise ConfigError(f"ground.min_points must be at least 1, got {self.min_points}")
 
 
 @dataclass(frozen=True)
@@ -100,14 +100,14 @@ def class_heights(classes: Sequence[str], heights: Mapping[str, float]) -> Tenso
     """The height prior of each class, Tensor[C] (m).
 
     Raises:
-        DataError: a class without an entry in ``heights`` (named as the ``height`` option).
+        ConfigError: a class without an entry in ``heights`` (named as the ``height`` option).
     """
     missing = [c for c in classes if c not in heights]
     if missing:
-        raise DataError(f"height has no entry for class(es) {missing} of the checkpoint (add height.{missing[0]}=METRES)")
+        raise ConfigError(f"height has no entry for class(es) {missing} of the checkpoint (add height.{missing[0]}=METRES)")
     bad = {c: heights[c] for c in classes if not float(heights[c]) > 0}
     if bad:
-        raise DataError(f"height must be positive for every class, got {bad}")
+        raise ConfigError(f"height must be positive for every class, got {bad}")
     return torch.tensor([float(heights[c]) for c in classes], dtype=torch.float32)
 
 

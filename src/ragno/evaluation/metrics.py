@@ -66,7 +66,7 @@ from torch import Tensor
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError, DataError
 from ragno.models.decode import Proposals
 from ragno.structures import CLASSES, IGNORE, Boxes
 
@@ -87,7 +87,7 @@ def recall_points(interpolation: Interpolation) -> Tensor:
         r = torch.arange(0, 101, dtype=torch.float64) * (1.0 / 100)
         r[-1] = 1.0
         return r
-    raise DataError(f"BEVAveragePrecision option interpolation must be 'r40', 'r11' or 'r101', got {interpolation!r}")
+    raise ConfigError(f"BEVAveragePrecision option interpolation must be 'r40', 'r11' or 'r101', got {interpolation!r}")
 
 
 def bev_iou(a: Tensor, b: Tensor) -> Tensor:
@@ -124,7 +124,7 @@ def gt_regions(boxes: Boxes, region: GTRegion = "square") -> Tensor:
         hl, hw = boxes.size[:, 0] / 2, boxes.size[:, 1] / 2
         half = torch.stack([c * hl + s * hw, s * hl + c * hw], dim=1)
     else:
-        raise DataError(f"BEVAveragePrecision option gt_region must be 'square' or 'tight', got {region!r}")
+        raise ConfigError(f"BEVAveragePrecision option gt_region must be 'square' or 'tight', got {region!r}")
     xy = boxes.center[:, :2]
     return torch.cat([xy - half, xy + half], dim=1)
 
@@ -437,13 +437,13 @@ class BEVAveragePrecision(Metric):
     ) -> None:
         super().__init__(**kwargs)
         if not 0 < iou_threshold <= 1:
-            raise DataError(f"BEVAveragePrecision option iou_threshold must be in (0, 1], got {iou_threshold}")
+            raise ConfigError(f"BEVAveragePrecision option iou_threshold must be in (0, 1], got {iou_threshold}")
         if not 0 < dontcare_overlap <= 1:
-            raise DataError(f"BEVAveragePrecision option dontcare_overlap must be in (0, 1], got {dontcare_overlap}")
+            raise ConfigError(f"BEVAveragePrecision option dontcare_overlap must be in (0, 1], got {dontcare_overlap}")
         if len(dontcare_z) != 2 or not dontcare_z[0] < dontcare_z[1]:
-            raise DataError(f"BEVAveragePrecision option dontcare_z must be (z_min, z_max) increasing, got {dontcare_z}")
+            raise ConfigError(f"BEVAveragePrecision option dontcare_z must be (z_min, z_max) increasing, got {dontcare_z}")
         if len(classes) == 0:
-            raise DataError("BEVAveragePrecision option classes must name at least one class")
+            raise ConfigError("BEVAveragePrecision option classes must name at least one class")
         recall_points(interpolation)  # validates
         gt_regions(Boxes.empty(), gt_region)  # validates
         self.classes = tuple(classes)

@@ -36,8 +36,8 @@ from typing import Any, Mapping, Sequence
 import torch
 from omegaconf import ListConfig
 
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiCalib, KittiObject, camera_to_lidar_boxes, parse_label_file
+from ragno.errors import ConfigError, DataError
 from ragno.models.decode import Proposals
 
 BOX_RULES = ("auto", "diagonal", "side")
@@ -80,37 +80,38 @@ def result_folders(results: Any, layers: Any, names: Any) -> list[ResultFolder]:
     (default: each detector's first folder's parent folder name, made unique).
 
     Raises:
-        DataError: lists of different lengths, a folder that does not exist, a layer count that is
-            not a positive integer, names that repeat.
+        ConfigError: lists of different lengths, a layer count that is not a positive integer, names
+            that repeat.
+        DataError: a folder that does not exist.
     """
     items = _as_list(results)
     if not items:
-        raise DataError("results= is an empty list: give one folder per test layer count")
+        raise ConfigError("results= is an empty list: give one folder per test layer count")
     nested = any(isinstance(x, (list, tuple, ListConfig)) for x in items)
     if nested and not all(isinstance(x, (list, tuple, ListConfig)) for x in items):
-        raise DataError("results= mixes folders and lists of folders: give a list of folders, or a list of such lists")
+        raise ConfigError("results= mixes folders and lists of folders: give a list of folders, or a list of such lists")
     detectors = [list(x) for x in items] if nested else [items]
     counts = [None] if layers is None else _as_list(layers)
     for d in detectors:
         if len(d) != len(counts):
-            raise DataError(
+            raise ConfigError(
                 f"results_layers={list(counts)} has {len(counts)} entries but a detector has {len(d)} result folders "
                 f"({[str(p) for p in d]}): give one layer count per folder"
             )
     for n in counts:
         if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise DataError(f"results_layers entries must be positive integers (or null: unaltered clouds), got {n!r}")
+            raise ConfigError(f"results_layers entries must be positive integers (or null: unaltered clouds), got {n!r}")
     if len(set(counts)) != len(counts):
-        raise DataError(f"results_layers={list(counts)} repeats a layer count")
+        raise ConfigError(f"results_layers={list(counts)} repeats a layer count")
     if names is None:
         base = [Path(str(d[0])).expanduser().resolve().parent.name or f"detector{i + 1}" for i, d in enumerate(detectors)]
         labels = [b if base.count(b) == 1 else f"{b}{i + 1}" for i, b in enumerate(base)]
     else:
         labels = [str(x) for x in _as_list(names)]
         if len(labels) != len(detectors):
-            raise DataError(f"results_names={labels} has {len(labels)} names for {len(detectors)} detector(s)")
+            raise ConfigError(f"results_names={labels} has {len(labels)} names for {len(detectors)} detector(s)")
     if len(set(labels)) != len(labels):
-        raise DataError(f"results_names={labels}: each detector needs its own name")
+        raise ConfigError(f"results_names={labels}: each detector needs its own name")
     out = []
     for label, folders in zip(labels, detectors):
         for folder, n in zip(folders, counts):
@@ -124,7 +125,7 @@ def result_folders(results: Any, layers: Any, names: Any) -> list[ResultFolder]:
 def box_rule(folder: Path, rule: str) -> str:
     """``results_box``'s rule for ``folder``: ``diagonal`` or ``side`` (module docstring)."""
     if rule not in BOX_RULES:
-        raise DataError(f"eval.results_box must be one of {list(BOX_RULES)}, got {rule!r}")
+        raise ConfigError(f"eval.results_box must be one of {list(BOX_RULES)}, got {rule!r}")
     if rule != "auto":
         return rule
     manifest = folder.parent / f"{folder.name}.json"

@@ -33,8 +33,8 @@ from typing import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.structures import IGNORE, Boxes
 
 #: The original PointPillars prior boxes (width, length in m) and IoU thresholds (matched, unmatched).
@@ -90,23 +90,25 @@ def anchor_spec(classes: Sequence[str], anchors: Mapping[str, Mapping] | None = 
             (``PRIOR_BOXES``, ``THRESHOLDS``). The anchor side is ``hypot(w, l)``.
 
     Raises:
-        DataError: a class without an anchor, or bad sizes / thresholds.
+        ConfigError: a class without an anchor, or bad sizes / thresholds.
     """
     out = []
     for c in classes:
         if anchors is None:
             if c not in PRIOR_BOXES:
-                raise DataError(f"arch.anchors: no default anchor for class {c!r} (defaults: {sorted(PRIOR_BOXES)}); give arch.anchors.{c}")
+                raise ConfigError(
+                    f"arch.anchors: no default anchor for class {c!r} (defaults: {sorted(PRIOR_BOXES)}); give arch.anchors.{c}"
+                )
             size, (t1, t0) = PRIOR_BOXES[c], THRESHOLDS[c]
         else:
             if c not in anchors:
-                raise DataError(f"arch.anchors has no entry for class {c!r} (has: {sorted(anchors)})")
+                raise ConfigError(f"arch.anchors has no entry for class {c!r} (has: {sorted(anchors)})")
             a = anchors[c]
             size, t1, t0 = tuple(a["size"]), float(a["matched"]), float(a["unmatched"])
         if len(size) != 2 or min(size) <= 0:
-            raise DataError(f"arch.anchors.{c}.size must be [width, length] > 0 (m), got {list(size)}")
+            raise ConfigError(f"arch.anchors.{c}.size must be [width, length] > 0 (m), got {list(size)}")
         if not 0.0 <= t0 <= t1 <= 1.0 or t1 <= 0.0:
-            raise DataError(f"arch.anchors.{c}: thresholds must satisfy 0 <= unmatched <= matched <= 1, matched > 0, got {t0}, {t1}")
+            raise ConfigError(f"arch.anchors.{c}: thresholds must satisfy 0 <= unmatched <= matched <= 1, matched > 0, got {t0}, {t1}")
         out.append((math.hypot(float(size[0]), float(size[1])), t1, t0))
     return out
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
+from ragno.errors import CheckpointError, ConfigError, DataError
 from ragno.models.fpn import FPNCore, FPNHead
 from ragno.models.merge import MergeFn
 from ragno.models.sampling import sample_upsampled
@@ -48,7 +48,7 @@ def imagenet_state_dict(state: Mapping[str, Tensor], source: str = "state dict")
         The renamed entries (Base and Res1..Res4 of ``FPNCore``; its top-down convolutions are not in it).
 
     Raises:
-        DataError: a key that is neither a resnet18 backbone key nor ``fc.*``.
+        CheckpointError: a key that is neither a resnet18 backbone key nor ``fc.*``.
     """
     out: dict[str, Tensor] = {}
     unknown = []
@@ -63,7 +63,7 @@ def imagenet_state_dict(state: Mapping[str, Tensor], source: str = "state dict")
         else:
             unknown.append(key)
     if unknown:
-        raise DataError(f"{source}: not a torchvision resnet18 state dict, unknown keys {unknown[:5]}")
+        raise CheckpointError(f"{source}: not a torchvision resnet18 state dict, unknown keys {unknown[:5]}")
     return out
 
 
@@ -71,28 +71,28 @@ def load_imagenet_weights(core: FPNCore, path: str | Path) -> None:
     """Load a torchvision resnet18 state-dict file into ``core``'s Base and Res1..Res4 (in place).
 
     Raises:
-        DataError: the file is missing or unreadable, is not resnet18's format, lacks a backbone
+        CheckpointError: the file is missing or unreadable, is not resnet18's format, lacks a backbone
             entry, or has shapes that do not fit (``core`` must have c_in = 3 and width = 64).
     """
     path = Path(path)
     if not path.is_file():
-        raise DataError(f"backbone option weights: no file {path}")
+        raise CheckpointError(f"backbone option weights: no file {path}")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # any unpickling failure means a bad file
-        raise DataError(f"{path}: cannot read as a PyTorch state dict ({e})") from e
+        raise CheckpointError(f"{path}: cannot read as a PyTorch state dict ({e})") from e
     if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
         state = state["state_dict"]
     if not isinstance(state, Mapping):
-        raise DataError(f"{path}: expected a state dict (mapping of names to tensors), got {type(state).__name__}")
+        raise CheckpointError(f"{path}: expected a state dict (mapping of names to tensors), got {type(state).__name__}")
     mapped = imagenet_state_dict(state, str(path))
     own = {k: v for k, v in core.state_dict().items() if k.startswith(("base.", "res"))}
     missing = sorted(set(own) - set(mapped))
     if missing:
-        raise DataError(f"{path}: resnet18 entries missing for {missing[:5]} ({len(missing)} in all)")
+        raise CheckpointError(f"{path}: resnet18 entries missing for {missing[:5]} ({len(missing)} in all)")
     bad = [(k, tuple(mapped[k].shape), tuple(v.shape)) for k, v in own.items() if mapped[k].shape != v.shape]
     if bad:
-        raise DataError(
+        raise CheckpointError(
             f"{path}: shapes do not fit (ImageNet weights need width=64 and 3 input channels), "
             f"first mismatches (key, file, model): {bad[:3]}"
         )
@@ -118,7 +118,7 @@ class ResNet18FPN(nn.Module):
     ) -> None:
         super().__init__()
         if not 0.0 < float(input_scale) <= 1.0:
-            raise DataError(f"backbone option input_scale must be in (0, 1], got {input_scale}")
+            raise ConfigError(f"backbone option input_scale must be in (0, 1], got {input_scale}")
         self.input_scale = float(input_scale)
         self.core = FPNCore(3, width)
         self.head = FPNHead(self.core.out_channels, width, hidden=width, merge=merge)

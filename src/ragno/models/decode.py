@@ -13,8 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def decode(
             f"output maps {grid.out_shape}"
         )
     if top_k < 1:
-        raise DataError(f"decode option top_k must be >= 1, got {top_k}")
+        raise ConfigError(f"decode option top_k must be >= 1, got {top_k}")
     scores = torch.sigmoid(heatmap.float())
     masked = torch.where(local_maxima(scores, kernel) & (scores >= min_score), scores, torch.full_like(scores, -1.0))
     if per_class:

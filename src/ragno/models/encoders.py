@@ -33,8 +33,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.mlp import VoxelMLP
 from ragno.structures import Batch
 
@@ -94,7 +94,7 @@ class NDTEncoder(nn.Module):
     ) -> None:
         super().__init__()
         if z_scale <= 0:
-            raise DataError(f"encoder option z_scale must be > 0, got {z_scale}")
+            raise ConfigError(f"encoder option z_scale must be > 0, got {z_scale}")
         self.grid = grid if grid is not None else BEVGrid()
         self.z_offset, self.z_scale = float(z_offset), float(z_scale)
         self.subcell = bool(subcell)
@@ -133,11 +133,12 @@ def grouped_points(batch: Batch, encoder: str) -> tuple[Tensor, Tensor]:
     For point-based encoders (PFN, plugins); ``encoder`` names the choice in messages.
 
     Raises:
-        DataError: the batch has none (``voxel.max_group`` not set) or their shapes do not match the voxels.
+        ConfigError: the batch has none (``voxel.max_group`` not set).
+        DataError: their shapes do not match the voxels.
     """
     pts, mask = batch.grouped_points, batch.grouped_mask
     if pts is None or mask is None:
-        raise DataError(
+        raise ConfigError(
             f"encoder={encoder} needs each voxel's raw points, but the batch has none: "
             "set voxel.max_group (e.g. voxel.max_group=32) so that the voxelizer keeps them"
         )

@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ragno.errors import ConfigError
 from ragno.models.merge import Merge, MergeFn
 
 
@@ -114,9 +115,9 @@ class FPNCore(nn.Module):
     def __init__(self, c_in: int, width: int = 64, base_stride: int = 4) -> None:
         super().__init__()
         if c_in < 1 or width < 1:
-            raise ValueError(f"FPNCore needs c_in >= 1 and width >= 1, got {c_in}, {width}")
+            raise ConfigError(f"FPNCore needs c_in >= 1 and width >= 1, got {c_in}, {width}")
         if base_stride not in (1, 2, 4):
-            raise ValueError(f"FPNCore base_stride must be 1, 2 or 4, got {base_stride}")
+            raise ConfigError(f"FPNCore base_stride must be 1, 2 or 4, got {base_stride}")
         w = width
         self.c_in, self.width, self.base_stride = c_in, w, base_stride
         conv = nn.Conv2d(c_in, w, 7, 1 if base_stride == 1 else 2, 3, bias=False)
@@ -210,7 +211,7 @@ class FPNHead(nn.Module):
     ) -> None:
         super().__init__()
         if not in_channels or out_channels < 1 or hidden < 1:
-            raise ValueError(f"FPNHead needs scales, out_channels >= 1 and hidden >= 1, got {in_channels}, {out_channels}, {hidden}")
+            raise ConfigError(f"FPNHead needs scales, out_channels >= 1 and hidden >= 1, got {in_channels}, {out_channels}, {hidden}")
         self.branches = nn.ModuleList(
             nn.Sequential(nn.Conv2d(c, hidden, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, out_channels, 1)) for c in in_channels
         )

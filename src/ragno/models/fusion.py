@@ -21,8 +21,8 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.fpn import FPNCore
 from ragno.models.mlp import VoxelMLP
 from ragno.models.scatter import scatter_to_bev
@@ -47,9 +47,9 @@ class BEVBranch(nn.Module):
     def __init__(self, in_channels: int, grid: BEVGrid, width: int = 64, layers: int = 2, base_stride: int = 4) -> None:
         super().__init__()
         if layers == 0 and in_channels != width:
-            raise DataError(f"fusion option layers=0 needs per-voxel features of width {width}, got {in_channels}")
+            raise ConfigError(f"fusion option layers=0 needs per-voxel features of width {width}, got {in_channels}")
         if grid.out_stride != base_stride:
-            raise DataError(
+            raise ConfigError(
                 f"voxel.out_stride={grid.out_stride} must equal net.base_stride={base_stride}: the BEV pyramid's finest map is "
                 "at the Base's stride (the paper: 4; the same output cells at base_stride 2: voxel.out_stride=2, voxel.cell x 2)"
             )
@@ -81,7 +81,7 @@ def _need(name: str, t: Tensor | None, channels: int) -> Tensor:
 
 def _check_both(name: str, image_channels: int, lidar_channels: int) -> None:
     if image_channels < 1 or lidar_channels < 1:
-        raise DataError(f"fusion={name} needs image and LiDAR features, got widths {image_channels} and {lidar_channels}")
+        raise ConfigError(f"fusion={name} needs image and LiDAR features, got widths {image_channels} and {lidar_channels}")
 
 
 class ConcatFusion(nn.Module):
@@ -136,11 +136,11 @@ class NoFusion(nn.Module):
     ) -> None:
         super().__init__()
         if modality not in ("image", "lidar"):
-            raise DataError(f"fusion=none option modality must be 'image' or 'lidar', got {modality!r}")
+            raise ConfigError(f"fusion=none option modality must be 'image' or 'lidar', got {modality!r}")
         if in_channels is None:
             in_channels = image_channels if modality == "image" else lidar_channels
         if in_channels < 1:
-            raise DataError(f"fusion=none modality={modality} needs features of width >= 1, got {in_channels}")
+            raise ConfigError(f"fusion=none modality={modality} needs features of width >= 1, got {in_channels}")
         self.modality = modality
         self.uses_image, self.uses_lidar = modality == "image", modality == "lidar"
         self.image_channels = in_channels if self.uses_image else 0

@@ -8,7 +8,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 from ragno.models.fpn import FPNHead
 from ragno.models.merge import MergeFn
 
@@ -19,7 +19,7 @@ PRIOR = 0.01
 def prior_bias(prior: float = PRIOR) -> float:
     """Logit whose sigmoid is ``prior``: -log((1 - prior) / prior), -4.595 for 0.01."""
     if not 0.0 < prior < 1.0:
-        raise DataError(f"net.prior (the starting score) must be in (0, 1), got {prior}")
+        raise ConfigError(f"net.prior (the starting score) must be in (0, 1), got {prior}")
     return -math.log((1.0 - prior) / prior)
 
 
@@ -70,10 +70,10 @@ class RegressionHead(FPNHead):
     ) -> None:
         super().__init__(in_channels, 3, hidden, merge)
         if size not in SIZE_CODES:
-            raise DataError(f"net.size must be one of {', '.join(SIZE_CODES)}, got {size!r}")
+            raise ConfigError(f"net.size must be one of {', '.join(SIZE_CODES)}, got {size!r}")
         self.size = size
         if init_side <= 0:
-            raise DataError(f"net.init_side must be > 0 m, got {init_side}")
+            raise ConfigError(f"net.init_side must be > 0 m, got {init_side}")
         self.init_side = float(init_side)
         self.init_output()
 

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError, DataError
 from ragno.models.rpn import RPNOutput
 from ragno.structures import Batch
 
@@ -106,11 +106,11 @@ class RPNLoss(nn.Module):
     ) -> None:
         super().__init__()
         if cls_weight < 0 or reg_weight < 0 or smooth_l1_beta < 0:
-            raise DataError(
+            raise ConfigError(
                 f"loss options cls_weight, reg_weight, smooth_l1_beta must be >= 0, got {cls_weight}, {reg_weight}, {smooth_l1_beta}"
             )
         if size not in ("linear", "log"):
-            raise DataError(f"loss option size must be 'linear' or 'log' (net.size), got {size!r}")
+            raise ConfigError(f"loss option size must be 'linear' or 'log' (net.size), got {size!r}")
         self.size = size
         self.cls_weight, self.reg_weight = float(cls_weight), float(reg_weight)
         self.alpha, self.beta, self.smooth_l1_beta = float(alpha), float(beta), float(smooth_l1_beta)

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 
 MergeFn = Callable[[Tensor], Tensor]
 
@@ -52,12 +52,12 @@ class Merge(nn.Module):
         super().__init__()
         if isinstance(op, str):
             if op not in MERGE_OPS:
-                raise DataError(f"merge option must be one of {sorted(MERGE_OPS)}, got {op!r}")
+                raise ConfigError(f"merge option must be one of {sorted(MERGE_OPS)}, got {op!r}")
             self.name, self.fn = op, MERGE_OPS[op]
         elif callable(op):
             self.name, self.fn = getattr(op, "__name__", repr(op)), op
         else:
-            raise DataError(f"merge option must be a name in {sorted(MERGE_OPS)} or a callable, got {op!r}")
+            raise ConfigError(f"merge option must be a name in {sorted(MERGE_OPS)} or a callable, got {op!r}")
 
     def forward(self, maps: Sequence[Tensor]) -> Tensor:
         """``maps``: S tensors Tensor[B, C, H, W] of one size -> Tensor[B, C, H, W]."""

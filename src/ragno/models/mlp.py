@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ragno.errors import ConfigError
+
 #: Running-statistics momentum of the per-voxel BatchNorms (module docstring).
 VOXEL_BN_MOMENTUM = 0.1
 
@@ -91,7 +93,7 @@ class VoxelMLP(nn.Sequential):
 
     def __init__(self, in_channels: int, out_channels: int, layers: int = 2) -> None:
         if in_channels < 1 or out_channels < 1 or layers < 1:
-            raise ValueError(f"VoxelMLP needs in_channels, out_channels, layers >= 1, got {in_channels}, {out_channels}, {layers}")
+            raise ConfigError(f"VoxelMLP needs in_channels, out_channels, layers >= 1, got {in_channels}, {out_channels}, {layers}")
         mods: list[nn.Module] = []
         c = in_channels
         for _ in range(layers):

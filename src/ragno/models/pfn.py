@@ -37,8 +37,8 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.models.encoders import grouped_points
 from ragno.models.mlp import VoxelMLP
 from ragno.structures import Batch
@@ -161,7 +161,7 @@ class PFNEncoder(nn.Module):
         else:
             caps = tuple(max_pillars)
         if len(caps) != 2 or any(c is not None and int(c) < 1 for c in caps):
-            raise DataError(f"encoder=pfn option max_pillars must be [train, test] caps >= 1 (or null), got {max_pillars}")
+            raise ConfigError(f"encoder=pfn option max_pillars must be [train, test] caps >= 1 (or null), got {max_pillars}")
         self.max_pillars: tuple[int | None, int | None] = tuple(None if c is None else int(c) for c in caps)  # type: ignore[assignment]
         self.grid = grid if grid is not None else BEVGrid()
         self.z_offset = float(z_offset)
@@ -175,8 +175,8 @@ class PFNEncoder(nn.Module):
         ``voxel_num_points`` [V] -> Tensor[V, width] (zeros for pillars beyond the cap).
 
         Raises:
-            DataError: the batch has no grouped points (``voxel.max_group`` not set) or they do not
-                match the voxels.
+            ConfigError: the batch has no grouped points (``voxel.max_group`` not set).
+            DataError: they do not match the voxels.
         """
         pts, mask = grouped_points(batch, "pfn")
         coords = batch.voxel_coords

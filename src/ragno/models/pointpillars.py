@@ -35,8 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError, DataError
 from ragno.models.anchors import AnchorSet, anchor_spec, assign, decode_squares, make_anchors, square_boxes
 from ragno.models.decode import Proposals
 from ragno.models.losses import LossOutput
@@ -90,7 +90,9 @@ class PillarBackbone(nn.Module):
         super().__init__()
         n = len(layer_nums)
         if not (len(layer_strides) == len(num_filters) == len(upsample_strides) == len(upsample_filters) == n) or n == 0:
-            raise DataError("arch: layer_nums, layer_strides, num_filters, upsample_strides and upsample_filters need one entry per block")
+            raise ConfigError(
+                "arch: layer_nums, layer_strides, num_filters, upsample_strides and upsample_filters need one entry per block"
+            )
         total = 1
         strides = []
         for s in layer_strides:
@@ -98,7 +100,7 @@ class PillarBackbone(nn.Module):
             strides.append(total)
         out_strides = {st / int(u) for st, u in zip(strides, upsample_strides)}
         if len(out_strides) != 1:
-            raise DataError(f"arch: blocks of total strides {strides} upsampled by {list(upsample_strides)} do not land on one map size")
+            raise ConfigError(f"arch: blocks of total strides {strides} upsampled by {list(upsample_strides)} do not land on one map size")
         self.out_stride = out_strides.pop()
         self.total_stride = total
         self.blocks = nn.ModuleList()
@@ -144,7 +146,7 @@ class PointPillars(nn.Module):
     cells at its far edges and the output cropped back to ``grid.out_shape``.
 
     Raises:
-        DataError: a grid whose output stride is not the head's.
+        ConfigError: a grid whose output stride is not the head's.
     """
 
     def __init__(
@@ -164,14 +166,14 @@ class PointPillars(nn.Module):
     ) -> None:
         super().__init__()
         if encoder is None or not hasattr(encoder, "out_channels") or int(encoder.out_channels) < 1:
-            raise DataError("arch=pointpillars needs a LiDAR voxel encoder with features (encoder=pfn)")
+            raise ConfigError("arch=pointpillars needs a LiDAR voxel encoder with features (encoder=pfn)")
         w = int(width)
         self.encoder = encoder
         self.backbone = PillarBackbone(
             encoder.out_channels, layer_nums, layer_strides, (w, 2 * w, 4 * w), upsample_strides, (2 * w,) * len(layer_nums)
         )
         if grid.out_stride != self.backbone.out_stride:
-            raise DataError(
+            raise ConfigError(
                 f"arch=pointpillars: voxel.out_stride must be the head's stride {int(self.backbone.out_stride)}, got {grid.out_stride}"
             )
         spec = anchor_spec(list(classes), anchors)
@@ -194,10 +196,10 @@ class PointPillars(nn.Module):
         nn.init.zeros_(self.box_head.bias)
         self.pre_nms, self.nms_iou, self.min_score = int(pre_nms), float(nms_iou), float(min_score)
         if self.pre_nms < 1 or not 0.0 <= self.nms_iou <= 1.0:
-            raise DataError(f"arch options pre_nms must be >= 1 and nms_iou in [0, 1], got {pre_nms}, {nms_iou}")
+            raise ConfigError(f"arch options pre_nms must be >= 1 and nms_iou in [0, 1], got {pre_nms}, {nms_iou}")
         self.num_classes = len(self.classes)
         if not 0.0 < float(bn_momentum) <= 1.0:
-            raise DataError(f"arch option bn_momentum must be in (0, 1], got {bn_momentum}")
+            raise ConfigError(f"arch option bn_momentum must be in (0, 1], got {bn_momentum}")
         for m in self.modules():
             if isinstance(m, nn.modules.batchnorm._BatchNorm):
                 m.momentum = float(bn_momentum)
@@ -230,7 +232,7 @@ class PointPillars(nn.Module):
             top_k: proposals per sample at most.
         """
         if top_k < 1:
-            raise DataError(f"decode option top_k must be >= 1, got {top_k}")
+            raise ConfigError(f"decode option top_k must be >= 1, got {top_k}")
         anchors = out.anchors
         B, A, H, W = out.cls.shape
         n = A * H * W
@@ -281,7 +283,7 @@ class AnchorLoss(nn.Module):
     ) -> None:
         super().__init__()
         if min(cls_weight, reg_weight, smooth_l1_beta, gamma) < 0 or not 0.0 <= alpha <= 1.0:
-            raise DataError(
+            raise ConfigError(
                 f"loss options cls_weight, reg_weight, gamma, smooth_l1_beta must be >= 0 and alpha in [0, 1], "
                 f"got {cls_weight}, {reg_weight}, {gamma}, {smooth_l1_beta}, {alpha}"
             )
@@ -290,7 +292,7 @@ class AnchorLoss(nn.Module):
 
     def forward(self, pred: AnchorOutput, batch: Batch) -> LossOutput:
         if not isinstance(pred, AnchorOutput):
-            raise DataError(f"loss=AnchorLoss needs an anchor network's output (arch=pointpillars), got {type(pred).__name__}")
+            raise ConfigError(f"loss=AnchorLoss needs an anchor network's output (arch=pointpillars), got {type(pred).__name__}")
         B, A, H, W = pred.cls.shape
         if len(batch.boxes) != B:
             raise DataError(f"loss: {len(batch.boxes)} box lists for a batch of {B}")

@@ -19,8 +19,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.models.backbones import ResNet18FPN
 from ragno.models.encoders import NDTEncoder, NoEncoder
 from ragno.models.fpn import FPNCore
@@ -67,40 +67,40 @@ def check_combination(backbone_name: str | None, encoder_name: str | None, fusio
         modality: fusion=none's modality ("image" | "lidar"); None: the one modality present.
 
     Raises:
-        DataError: which options conflict.
+        ConfigError: which options conflict.
     """
     no_img, no_lid = _absent(backbone_name), _absent(encoder_name)
     combo = f"backbone={backbone_name or 'none'} encoder={encoder_name or 'none'} fusion={fusion_name}"
     if no_img and no_lid:
-        raise DataError(
+        raise ConfigError(
             f"{combo}: the model has no input; choose an image backbone (backbone=resnet18_fpn) or a LiDAR encoder (encoder=ndt)"
         )
     if fusion_name in _BOTH:
         if no_img:
-            raise DataError(
+            raise ConfigError(
                 f"{combo}: fusion={fusion_name} fuses image and LiDAR features but there is no image backbone; "
                 "use backbone=resnet18_fpn, or fusion=none for the LiDAR-only (3D) model"
             )
         if no_lid:
-            raise DataError(
+            raise ConfigError(
                 f"{combo}: fusion={fusion_name} fuses image and LiDAR features but there is no LiDAR encoder; "
                 "use encoder=ndt, or fusion=none for the image-only (Cam) model"
             )
     elif fusion_name == "none":
         if modality is None:
             if not no_img and not no_lid:
-                raise DataError(
+                raise ConfigError(
                     f"{combo}: fusion=none passes one modality but both are given; set fusion.modality=image "
                     "(Cam) or fusion.modality=lidar (3D), or use fusion=concat"
                 )
         elif modality == "image":
             if no_img:
-                raise DataError(f"{combo} modality=image: the image features need an image backbone (backbone=resnet18_fpn)")
+                raise ConfigError(f"{combo} modality=image: the image features need an image backbone (backbone=resnet18_fpn)")
         elif modality == "lidar":
             if no_lid:
-                raise DataError(f"{combo} modality=lidar: the LiDAR features need an encoder (encoder=ndt)")
+                raise ConfigError(f"{combo} modality=lidar: the LiDAR features need an encoder (encoder=ndt)")
         else:
-            raise DataError(f"{combo}: fusion.modality must be 'image' or 'lidar', got {modality!r}")
+            raise ConfigError(f"{combo}: fusion.modality must be 'image' or 'lidar', got {modality!r}")
 
 
 def resolve_modality(backbone_name: str | None, encoder_name: str | None, modality: str | None = None) -> str:
@@ -116,9 +116,9 @@ def _match(module: nn.Module | None, role: str, modality: str, used: bool, chann
     if not used:
         return None
     if module is None:
-        raise DataError(f"fusion {type(fusion).__name__} uses {modality} features but {role}=none")
+        raise ConfigError(f"fusion {type(fusion).__name__} uses {modality} features but {role}=none")
     if module.out_channels != channels:
-        raise DataError(f"{role} gives {module.out_channels} channels, fusion expects {modality.lower()}_channels={channels}")
+        raise ConfigError(f"{role} gives {module.out_channels} channels, fusion expects {modality.lower()}_channels={channels}")
     return module
 
 
@@ -165,15 +165,15 @@ class RAGNORPN(nn.Module):
     ) -> None:
         super().__init__()
         if init not in INITS:
-            raise DataError(f"net.init must be one of {', '.join(INITS)}, got {init!r}")
+            raise ConfigError(f"net.init must be one of {', '.join(INITS)}, got {init!r}")
         if reg_merge not in REG_MERGES:
-            raise DataError(f"net.reg_merge must be one of {', '.join(REG_MERGES)}, got {reg_merge!r}")
+            raise ConfigError(f"net.reg_merge must be one of {', '.join(REG_MERGES)}, got {reg_merge!r}")
         self.reg_merge = reg_merge
         if isinstance(encoder, NoEncoder):
             encoder = None
         for attr in ("uses_image", "uses_lidar", "image_channels", "lidar_channels", "out_channels"):
             if not hasattr(fusion, attr):
-                raise DataError(f"fusion {type(fusion).__name__} lacks attribute {attr!r} of the fusion contract (fusion.py)")
+                raise ConfigError(f"fusion {type(fusion).__name__} lacks attribute {attr!r} of the fusion contract (fusion.py)")
         self.unused: tuple[str, ...] = tuple(
             name
             for name, module, used in (("backbone", backbone, fusion.uses_image), ("encoder", encoder, fusion.uses_lidar))
@@ -268,9 +268,9 @@ def build_rpn(
     grid = grid or BEVGrid()
     check_combination(backbone, encoder, fusion, modality)
     if not _absent(backbone) and backbone != "resnet18_fpn":
-        raise DataError(f"backbone option must be 'resnet18_fpn' or 'none', got {backbone!r}")
+        raise ConfigError(f"backbone option must be 'resnet18_fpn' or 'none', got {backbone!r}")
     if not _absent(encoder) and encoder != "ndt":
-        raise DataError(f"encoder option must be 'ndt' or 'none', got {encoder!r}")
+        raise ConfigError(f"encoder option must be 'ndt' or 'none', got {encoder!r}")
     if fusion == "none":
         modality = resolve_modality(backbone, encoder, modality)
         backbone = backbone if modality == "image" else None
@@ -285,5 +285,5 @@ def build_rpn(
     elif fusion == "none":
         fus = NoFusion(modality, ci or cl, grid, width, layers, base_stride=base_stride)  # type: ignore[arg-type]
     else:
-        raise DataError(f"fusion option must be 'concat', 'none' or 'late', got {fusion!r}")
+        raise ConfigError(f"fusion option must be 'concat', 'none' or 'late', got {fusion!r}")
     return RAGNORPN(img, lid, fus, merge, width, num_classes)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import DataError
 
 
 def scatter_to_bev(features: Tensor, coords: Tensor, batch_size: int, nx: int, ny: int) -> Tensor:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ragno.data.errors import DataError
+from ragno.errors import DataError
 
 
 def sparse_conv2d(

@@ -28,16 +28,16 @@ import lightning as L
 import torch
 from torch import nn
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
 
 def flag(value: Any, option: str) -> bool:
-    """A true/false option's value; anything else is a DataError naming ``option``."""
+    """A true/false option's value; anything else is a ConfigError naming ``option``."""
     if isinstance(value, bool):
         return value
-    raise DataError(f"{option} must be true or false, got {value!r}")
+    raise ConfigError(f"{option} must be true or false, got {value!r}")
 
 
 def dense_modules(net: nn.Module) -> list[nn.Module]:
@@ -70,7 +70,7 @@ def channels_last_choice(value: Any, option: str, device_type: str) -> bool:
         return device_type == "cpu"
     if isinstance(value, bool):
         return value
-    raise DataError(f"{option} must be true, false or auto, got {value!r}")
+    raise ConfigError(f"{option} must be true, false or auto, got {value!r}")
 
 
 def prepare_network(net: nn.Module, channels_last: bool = False, compile: bool = False) -> nn.Module:

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 
 
 def cpu_threads(option: Any, workers: int, name: str = "threads") -> int | None:
@@ -21,14 +21,14 @@ def cpu_threads(option: Any, workers: int, name: str = "threads") -> int | None:
     least 1), ``null`` (PyTorch's default: None) or a positive int.
 
     Raises:
-        DataError: anything else, naming ``name``.
+        ConfigError: anything else, naming ``name``.
     """
     if option is None:
         return None
     if isinstance(option, str) and option == "auto":
         return max(1, (os.cpu_count() or 1) - max(0, int(workers)))
     if isinstance(option, bool) or not isinstance(option, int) or option < 1:
-        raise DataError(f"{name} must be auto, null or a positive integer, got {option!r}")
+        raise ConfigError(f"{name} must be auto, null or a positive integer, got {option!r}")
     return int(option)
 
 

@@ -10,17 +10,17 @@ from omegaconf import DictConfig, ListConfig
 from rich.progress import track
 from rich.table import Table
 
-from ragno.runtime.console import wide_console
 from ragno.data.build import (
     build_reader,
     build_voxelizer,
     eval_stages,
     grid_from_config,
 )
-from ragno.data.errors import DataError
 from ragno.data.io import file_stem
 from ragno.data.pipeline import sample_generator
 from ragno.data.trim import EvenLayers
+from ragno.errors import ConfigError
+from ragno.runtime.console import wide_console
 from ragno.structures import IGNORE
 
 
@@ -48,7 +48,7 @@ def select_indices(index, n: int) -> list[int]:
     idx = list(index) if isinstance(index, (list, tuple, ListConfig)) else [index]
     for i in idx:
         if not isinstance(i, int) or not 0 <= i < n:
-            raise DataError(f"index={i!r} is out of range: the split has {n} frames (0..{n - 1})")
+            raise ConfigError(f"index={i!r} is out of range: the split has {n} frames (0..{n - 1})")
     return idx
 
 

@@ -33,13 +33,13 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.runtime.console import wide_console
 from ragno.data.build import build_reader
-from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiReader
 from ragno.data.layers import layers_from_order, recover_layers, rows_are_plausible
 from ragno.data.trim import frame_seed, keep_even_layers
+from ragno.errors import ConfigError, DataError
+from ragno.runtime.console import wide_console
 
 MANIFEST = "ragno_reduce.json"
 LINKED = ("image_2", "image_3", "calib", "label_2")
@@ -49,16 +49,16 @@ def layer_counts(value: Any, num_layers: int) -> list[int]:
     """``layers``: a list of layer counts, each in [1, num_layers].
 
     Raises:
-        DataError: not a non-empty list of integers in range (naming ``layers``).
+        ConfigError: not a non-empty list of integers in range (naming ``layers``).
     """
     counts = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
     if isinstance(counts, int) and not isinstance(counts, bool):
         counts = [counts]
     if not isinstance(counts, list) or not counts or any(isinstance(v, bool) or not isinstance(v, int) for v in counts):
-        raise DataError(f"layers={value}: a list of layer counts is needed, e.g. layers=[32,16,8]")
+        raise ConfigError(f"layers={value}: a list of layer counts is needed, e.g. layers=[32,16,8]")
     bad = [v for v in counts if not 1 <= v <= num_layers]
     if bad:
-        raise DataError(f"layers={counts}: {bad} outside 1..{num_layers} (data.num_layers)")
+        raise ConfigError(f"layers={counts}: {bad} outside 1..{num_layers} (data.num_layers)")
     return [int(v) for v in counts]
 
 
@@ -264,19 +264,19 @@ def run(cfg: DictConfig) -> dict[int, dict[str, Any]]:
     # trim is the training-trim config group (its choice names the variant; its options are unused here)
     trim = str(HydraConfig.get().runtime.choices.get("trim"))
     if trim not in ("layers", "uniform"):
-        raise DataError(f"trim={trim}: ragno data reduce writes trim=layers or trim=uniform copies")
+        raise ConfigError(f"trim={trim}: ragno data reduce writes trim=layers or trim=uniform copies")
     from ragno.data.nuscenes import NuScenesReader
 
     reader = build_reader(cfg, str(cfg.split))
     nuscenes = isinstance(reader, NuScenesReader)
     if not nuscenes and not isinstance(reader, KittiReader):
-        raise DataError(f"data={cfg.data.name}: ragno data reduce reads KITTI-layout or nuScenes data, got {type(reader).__name__}")
+        raise ConfigError(f"data={cfg.data.name}: ragno data reduce reads KITTI-layout or nuScenes data, got {type(reader).__name__}")
     num_layers = int(cfg.data.get("num_layers", 32)) if nuscenes else reader.num_layers
     counts = layer_counts(cfg.layers, num_layers)
     out = Path(str(cfg.out)).expanduser()
     src_root = Path(reader.root).resolve()
     if out.resolve() == src_root or src_root in out.resolve().parents:
-        raise DataError(f"out={out}: inside the source dataset {reader.root}; choose a folder outside it")
+        raise ConfigError(f"out={out}: inside the source dataset {reader.root}; choose a folder outside it")
     copy = bool(cfg["copy"])  # cfg.copy would be DictConfig.copy
     if nuscenes:
         manifests = reduce_nuscenes(reader, out, counts, trim, copy, {"root": str(src_root), "version": reader.version})

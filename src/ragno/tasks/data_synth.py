@@ -6,9 +6,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.runtime.console import wide_console
-from ragno.data.errors import DataError
 from ragno.data.synthetic.cache import FORMATS, SynthReport, make_sim_config, make_writer, synthesize
+from ragno.errors import ConfigError
+from ragno.runtime.console import wide_console
 
 
 def run(cfg: DictConfig) -> SynthReport:
@@ -17,10 +17,10 @@ def run(cfg: DictConfig) -> SynthReport:
     (``nuscenes.version``, ``nuscenes.frames_per_scene``)."""
     fmt = str(cfg.format)
     if fmt not in FORMATS:
-        raise DataError(f"format={fmt!r} must be one of {list(FORMATS)}")
+        raise ConfigError(f"format={fmt!r} must be one of {list(FORMATS)}")
     frames = int(cfg.frames)
     if frames < 1:
-        raise DataError(f"frames={frames} must be >= 1")
+        raise ConfigError(f"frames={frames} must be >= 1")
     sim = OmegaConf.to_container(cfg.sim, resolve=True) if cfg.get("sim") else {}
     config = make_sim_config(fmt, cfg.get("sensor"), int(cfg.seed), sim)
     options = OmegaConf.to_container(cfg[fmt], resolve=True) if cfg.get(fmt) else {}

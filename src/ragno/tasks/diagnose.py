@@ -22,19 +22,19 @@ import torch
 from omegaconf import DictConfig
 from rich.table import Table
 
-from ragno.runtime.console import wide_console
-from ragno.data.build import build_targets, build_voxelizer, eval_stages
-from ragno.data.errors import DataError
-from ragno.data.io import file_stem
-from ragno.data.grid import BEVGrid
-from ragno.data.pipeline import PipelineDataset
-from ragno.evaluation.diagnostics import SCALES, breakdown, object_records, records_as_dicts, summarise
 from ragno.compose.inference import find_checkpoints, iter_proposals, load_model, loader, resolve_device
+from ragno.data.build import build_targets, build_voxelizer, eval_stages
+from ragno.data.grid import BEVGrid
+from ragno.data.io import file_stem
+from ragno.data.pipeline import PipelineDataset
+from ragno.errors import CheckpointError, ConfigError
+from ragno.evaluation.diagnostics import SCALES, breakdown, object_records, records_as_dicts, summarise
 from ragno.models.decode import Proposals
+from ragno.pictures.viz import BEVCanvas, class_color, legend
+from ragno.runtime.console import wide_console
+from ragno.runtime.threads import apply_cpu_threads
 from ragno.tasks.evaluate import labelled_reader
 from ragno.tasks.train import run_dir, write_json
-from ragno.runtime.threads import apply_cpu_threads
-from ragno.pictures.viz import BEVCanvas, class_color, legend
 
 
 def heatmap_rgb(heatmap: torch.Tensor, grid: BEVGrid, px_per_m: float) -> np.ndarray:
@@ -149,21 +149,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         apply_cpu_threads(cfg.get("threads", "auto"), int(cfg.num_workers))
     paths = find_checkpoints(cfg.ckpt)
     if len(paths) != 1:
-        raise DataError(f"ckpt={cfg.ckpt}: ragno diagnose takes one checkpoint, found {len(paths)}")
+        raise ConfigError(f"ckpt={cfg.ckpt}: ragno diagnose takes one checkpoint, found {len(paths)}")
     model = load_model(paths[0], device)
     net = model.module.model
     if not all(hasattr(net, a) for a in ("pyramid", "heads", "cls_head")):
-        raise DataError(f"ckpt={paths[0]}: ragno diagnose reads heatmap networks (R-AGNO-RPN); {model.name} has none")
+        raise CheckpointError(f"ckpt={paths[0]}: ragno diagnose reads heatmap networks (R-AGNO-RPN); {model.name} has none")
     classes = tuple(cfg.data.classes)
     if tuple(model.classes) != classes:
-        raise DataError(f"ckpt={paths[0]}: the model's classes {list(model.classes)} differ from data.classes {list(classes)}")
+        raise CheckpointError(f"ckpt={paths[0]}: the model's classes {list(model.classes)} differ from data.classes {list(classes)}")
     reader = labelled_reader(cfg)
     dataset = PipelineDataset(
         reader, eval_stages(cfg), build_voxelizer(model.cfg), build_targets(model.cfg), seed=int(cfg.seed), train=False
     )
     if cfg.frames is not None:
         if int(cfg.frames) < 1:
-            raise DataError(f"frames must be >= 1 or null, got {cfg.frames}")
+            raise ConfigError(f"frames must be >= 1 or null, got {cfg.frames}")
         dataset = torch.utils.data.Subset(dataset, range(min(int(cfg.frames), len(dataset))))
     pictures = out / "heatmaps"
     records, drawn = [], 0

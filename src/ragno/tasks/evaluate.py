@@ -34,23 +34,23 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ragno.runtime.console import wide_console
+from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
+from ragno.compose.module import boxes_on_grid
 from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_stages
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
 from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
-from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, model_names, resolve_device
+from ragno.errors import CheckpointError, ConfigError, DataError
 from ragno.evaluation.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
 from ragno.evaluation.metrics import BEVAveragePrecision
-from ragno.models.decode import Proposals
-from ragno.compose.module import boxes_on_grid
 from ragno.evaluation.results import FolderRead, detections_to_proposals, read_folder, result_folders
+from ragno.models.decode import Proposals
+from ragno.runtime.console import wide_console
 from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
-from ragno.tasks.train import run_dir, write_json
 from ragno.runtime.threads import apply_cpu_threads
+from ragno.tasks.train import run_dir, write_json
 
 #: The paper's test layer counts for a 64-layer sensor, as fractions of the sensor's layers.
 PAPER_LAYERS = (64, 48, 32, 24, 16, 8)
@@ -101,13 +101,13 @@ def resolve_layers(spec: Any, num_layers: int) -> list[int | None]:
     16, 12, 8, 4).
 
     Raises:
-        DataError: a count outside [1, num_layers] or a value of the wrong type.
+        ConfigError: a count outside [1, num_layers] or a value of the wrong type.
     """
     if spec is None:
         return [None]
     if isinstance(spec, str):
         if spec != "auto":
-            raise DataError(f"eval.layers must be a list of layer counts, an int, null or auto, got {spec!r}")
+            raise ConfigError(f"eval.layers must be a list of layer counts, an int, null or auto, got {spec!r}")
         return sorted({max(1, round(n * num_layers / 64)) for n in PAPER_LAYERS}, reverse=True)
     values = list(spec) if isinstance(spec, (list, tuple, ListConfig)) else [spec]
     if not values:
@@ -115,9 +115,9 @@ def resolve_layers(spec: Any, num_layers: int) -> list[int | None]:
     out = []
     for v in values:
         if isinstance(v, bool) or not isinstance(v, int):
-            raise DataError(f"eval.layers entries must be integers, got {v!r}")
+            raise ConfigError(f"eval.layers entries must be integers, got {v!r}")
         if not 1 <= v <= num_layers:
-            raise DataError(f"eval.layers={v} is not in [1, {num_layers}]: the data has {num_layers} layers (data.num_layers)")
+            raise ConfigError(f"eval.layers={v} is not in [1, {num_layers}]: the data has {num_layers} layers (data.num_layers)")
         out.append(int(v))
     return out
 
@@ -125,7 +125,7 @@ def resolve_layers(spec: Any, num_layers: int) -> list[int | None]:
 def _check_classes(models: Sequence[TrainedModel], classes: tuple[str, ...]) -> None:
     for m in models:
         if tuple(m.classes) != classes:
-            raise DataError(
+            raise CheckpointError(
                 f"ckpt={m.path}: the model's classes {list(m.classes)} differ from data.classes {list(classes)} "
                 "(set data.classes to the model's, in the same order)"
             )
@@ -257,9 +257,9 @@ def results_grid(cfg: DictConfig) -> BEVGrid:
     try:
         x, y = (float(r["x"][0]), float(r["x"][1])), (float(r["y"][0]), float(r["y"][1]))
     except (KeyError, TypeError, IndexError, ValueError):
-        raise DataError(f"eval.results_range must be {{x: [min, max], y: [min, max]}} (m), got {r}") from None
+        raise ConfigError(f"eval.results_range must be {{x: [min, max], y: [min, max]}} (m), got {r}") from None
     if not (x[0] < x[1] and y[0] < y[1]):
-        raise DataError(f"eval.results_range must have min < max, got x {list(x)}, y {list(y)}")
+        raise ConfigError(f"eval.results_range must have min < max, got x {list(x)}, y {list(y)}")
     cell = min(x[1] - x[0], y[1] - y[0]) / 8
     return BEVGrid(x, y, cell, 1)
 
@@ -416,7 +416,7 @@ def run(cfg: DictConfig) -> EvalReport:
     e = cfg.eval
     classes = tuple(cfg.data.classes)
     if cfg.get("ckpt") is None and cfg.get("results") is None:
-        raise DataError("ragno eval needs ckpt=... (checkpoints, run or sweep folders) or results=... (KITTI-format result folders)")
+        raise ConfigError("ragno eval needs ckpt=... (checkpoints, run or sweep folders) or results=... (KITTI-format result folders)")
     folders = result_folders(cfg.results, cfg.get("results_layers"), cfg.get("results_names")) if cfg.get("results") is not None else []
     models: list[TrainedModel] = []
     if cfg.get("ckpt") is not None:
@@ -437,7 +437,7 @@ def run(cfg: DictConfig) -> EvalReport:
     per_camera = str(cfg.data.name) in ("nuscenes", "synthetic_nuscenes") if str(e.per_camera) == "auto" else bool(e.per_camera)
     reader = labelled_reader(cfg)
     if folders and not isinstance(reader, KittiReader):
-        raise DataError(
+        raise ConfigError(
             f"results= scores KITTI-format result files on KITTI-layout data (data=kitti or data=synthetic), not data={cfg.data.name}"
         )
     report = EvalReport(classes, str(cfg.data.name), str(cfg.split), str(e.trim), e.topk, out=str(out))

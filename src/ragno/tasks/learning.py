@@ -31,9 +31,9 @@ from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.runtime.console import wide_console
-from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
+from ragno.errors import ConfigError
+from ragno.runtime.console import wide_console
 from ragno.tasks.steps import Step, fmt, hydra_list, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
 
@@ -46,7 +46,7 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
     evaluation's data overrides; default: the arm's data): e.g. the same models on a larger validation set.
 
     Raises:
-        DataError: an arm without overrides, a seed that is not an integer, ``runs_of`` naming an arm that is
+        ConfigError: an arm without overrides, a seed that is not an integer, ``runs_of`` naming an arm that is
             not defined or itself borrows its runs, or a question naming an unknown arm.
     """
     s = cfg.study
@@ -58,11 +58,11 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
         if isinstance(node, dict) and node.get("runs_of") is not None:
             node = {"overrides": [], **node}
         if not isinstance(node, dict) or "overrides" not in node:
-            raise DataError(f"study.arms.{name} must be a list of overrides or {{overrides: [...], seeds: [...]}} "
+            raise ConfigError(f"study.arms.{name} must be a list of overrides or {{overrides: [...], seeds: [...]}} "
                             "(or {runs_of: ARM, eval_data: [...]})")
         seeds = node.get("seeds", default_seeds)
         if not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
-            raise DataError(f"study.arms.{name}.seeds must be a non-empty list of integers, got {seeds}")
+            raise ConfigError(f"study.arms.{name}.seeds must be a non-empty list of integers, got {seeds}")
         out[str(name)] = {
             "overrides": [str(o) for o in node["overrides"]],
             "seeds": [int(v) for v in seeds],
@@ -76,15 +76,15 @@ def arms(cfg: DictConfig) -> dict[str, dict[str, Any]]:
         if src is None:
             continue
         if src not in out or out[src]["runs_of"] is not None:
-            raise DataError(f"study.arms.{name}.runs_of={src}: must name an arm of study.arms that trains its own runs")
+            raise ConfigError(f"study.arms.{name}.runs_of={src}: must name an arm of study.arms that trains its own runs")
         arm["seeds"], arm["overrides"] = list(out[src]["seeds"]), list(out[src]["overrides"])
     for q, qn in OmegaConf.to_container(s.get("questions", {}), resolve=True).items():
         unknown = [a for a in qn.get("arms", []) if a not in out]
         if unknown:
-            raise DataError(f"study.questions.{q}.arms names arms that study.arms does not define: {unknown}")
+            raise ConfigError(f"study.questions.{q}.arms names arms that study.arms does not define: {unknown}")
     unknown = [a for a in str_list(s.get("curves")) + str_list(s.get("diagnose")) if a not in out]
     if unknown:
-        raise DataError(f"study.curves / study.diagnose name arms that study.arms does not define: {unknown}")
+        raise ConfigError(f"study.curves / study.diagnose name arms that study.arms does not define: {unknown}")
     return out
 
 

@@ -24,13 +24,13 @@ from omegaconf import DictConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ragno.runtime.console import wide_console
+from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.data.build import build_reader, build_voxelizer, eval_stages, split_label, split_value
-from ragno.data.errors import DataError
 from ragno.data.io import file_stem, write_text_atomic
 from ragno.data.kitti import KittiObject
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
+from ragno.errors import ConfigError, DataError
 from ragno.evaluation.export import (
     GroundEstimate,
     camera_transform,
@@ -41,12 +41,12 @@ from ragno.evaluation.export import (
     proposal_cuboids,
     proposal_records,
 )
-from ragno.compose.inference import TrainedModel, find_checkpoints, iter_proposals, load_model, loader, resolve_device
 from ragno.models.decode import Proposals
+from ragno.runtime.console import wide_console
 from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
+from ragno.runtime.threads import apply_cpu_threads
 from ragno.structures import IGNORE, Boxes, ProcessedSample
 from ragno.tasks.train import run_dir
-from ragno.runtime.threads import apply_cpu_threads
 
 PRECISIONS = ("32", "bf16", "16")
 
@@ -78,32 +78,33 @@ def _check_options(cfg: DictConfig) -> None:
     """The command's own options, checked before any heavy work (errors name the option)."""
     split_value(cfg, str(cfg.split))  # a data.splits entry, or any ImageSets name / split file where the reader takes one
     if str(cfg.test_trim) not in ("layers", "uniform", "none"):
-        raise DataError(f"test_trim must be layers, uniform or none, got {cfg.test_trim!r}")
+        raise ConfigError(f"test_trim must be layers, uniform or none, got {cfg.test_trim!r}")
     layers = cfg.layers
     num_layers = int(cfg.data.num_layers)
     if layers is not None and (isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= num_layers):
-        raise DataError(f"layers={layers!r} must be null or a number of layers in [1, {num_layers}] (data.num_layers={num_layers})")
+        raise ConfigError(f"layers={layers!r} must be null or a number of layers in [1, {num_layers}] (data.num_layers={num_layers})")
     top_k = cfg.top_k
     if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1):
-        raise DataError(f"top_k={top_k!r} must be null (the checkpoint's) or a positive number of proposals per frame")
+        raise ConfigError(f"top_k={top_k!r} must be null (the checkpoint's) or a positive number of proposals per frame")
     if not isinstance(cfg.min_score, (int, float)) or not 0.0 <= float(cfg.min_score) <= 1.0:
-        raise DataError(f"min_score={cfg.min_score!r} must be a score in [0, 1]")
+        raise ConfigError(f"min_score={cfg.min_score!r} must be a score in [0, 1]")
     if str(cfg.precision) not in PRECISIONS:
-        raise DataError(f"precision={cfg.precision!r} must be one of {', '.join(PRECISIONS)}")
+        raise ConfigError(f"precision={cfg.precision!r} must be one of {', '.join(PRECISIONS)}")
     if not isinstance(cfg.viz, bool):
-        raise DataError(f"viz={cfg.viz!r} must be true or false")
+        raise ConfigError(f"viz={cfg.viz!r} must be true or false")
 
 
 def load_one_model(cfg: DictConfig, device: torch.device) -> TrainedModel:
     """The model of ``ckpt=`` (a file, or a run directory holding ``checkpoints/last.ckpt``).
 
     Raises:
-        DataError: no such checkpoint, or ``ckpt=`` naming several.
+        CheckpointError: no such checkpoint.
+        ConfigError: ``ckpt=`` naming several.
     """
     paths = find_checkpoints(cfg.ckpt, "last")
     if len(paths) != 1:
         shown = ", ".join(str(p) for p in paths[:3]) + (", ..." if len(paths) > 3 else "")
-        raise DataError(f"ckpt={cfg.ckpt}: names {len(paths)} checkpoints ({shown}); ragno predict takes one")
+        raise ConfigError(f"ckpt={cfg.ckpt}: names {len(paths)} checkpoints ({shown}); ragno predict takes one")
     return load_model(paths[0], device)
 
 

@@ -19,7 +19,7 @@ from typing import Any, Callable, Sequence
 
 from omegaconf import OmegaConf
 
-from ragno.data.errors import DataError
+from ragno.errors import RagnoError
 from ragno.runtime.console import wide_console
 from ragno.tasks.train import write_json
 
@@ -71,7 +71,7 @@ def run_step(step: Step) -> float:
     """Run one step as its own process, output to its log; returns its seconds.
 
     Raises:
-        DataError: the step failed (naming its log).
+        RagnoError: the step failed (naming its log).
     """
     step.log.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -83,7 +83,7 @@ def run_step(step: Step) -> float:
     seconds = time.perf_counter() - start
     if rc != 0:
         tail = step.log.read_text().strip().splitlines()[-5:]
-        raise DataError(f"study step '{step.name}' ({step.kind}) failed with exit code {rc}; log {step.log}:\n  " + "\n  ".join(tail))
+        raise RagnoError(f"study step '{step.name}' ({step.kind}) failed with exit code {rc}; log {step.log}:\n  " + "\n  ".join(tail))
     return seconds
 
 

@@ -31,23 +31,24 @@ from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
-from ragno.runtime.console import wide_console
-from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
+from ragno.errors import ConfigError, DataError
+from ragno.runtime.console import wide_console
 from ragno.tasks.steps import Step, fmt, hydra_list, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
+
 
 def seeds_of(cfg: DictConfig) -> list[int]:
     """``study.seeds``: the seeds every run is trained with (default ``[0]``).
 
     Raises:
-        DataError: an empty list, or a value that is not an integer.
+        ConfigError: an empty list, or a value that is not an integer.
     """
     seeds = OmegaConf.to_container(cfg.study.get("seeds", [0]), resolve=True) if cfg.study.get("seeds") is not None else [0]
     if not isinstance(seeds, list) or not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
-        raise DataError(f"study.seeds must be a non-empty list of integers, e.g. [0,1,2], got {seeds}")
+        raise ConfigError(f"study.seeds must be a non-empty list of integers, e.g. [0,1,2], got {seeds}")
     if len(set(seeds)) != len(seeds):
-        raise DataError(f"study.seeds lists a seed twice: {seeds}")
+        raise ConfigError(f"study.seeds lists a seed twice: {seeds}")
     return [int(v) for v in seeds]
 
 
@@ -106,7 +107,7 @@ def plan(cfg: DictConfig) -> list[Step]:
         d = out / "evals" / name
         if ev.get("transfer"):
             if nus is None:
-                raise DataError(f"study.evals.{name}: transfer=true but the study has no transfer set (study.transfer)")
+                raise ConfigError(f"study.evals.{name}: transfer=true but the study has no transfer set (study.transfer)")
             where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
         elif ev.get("data") is not None:
             where = [str(v) for v in ev["data"]]
@@ -138,7 +139,7 @@ def run_specs(cfg: DictConfig) -> dict[str, RunSpec]:
     """``study.runs``: name -> a list of overrides, or {overrides, data, init}.
 
     Raises:
-        DataError: an entry of another form, or an ``init`` that names no run defined before it.
+        ConfigError: an entry of another form, or an ``init`` that names no run defined before it.
     """
     out: dict[str, RunSpec] = {}
     for name, value in OmegaConf.to_container(cfg.study.runs, resolve=True).items():
@@ -146,10 +147,10 @@ def run_specs(cfg: DictConfig) -> dict[str, RunSpec]:
             out[name] = RunSpec([str(v) for v in value])
             continue
         if not isinstance(value, dict) or set(value) - {"overrides", "data", "init"}:
-            raise DataError(f"study.runs.{name}: a list of overrides, or a mapping of overrides, data and init")
+            raise ConfigError(f"study.runs.{name}: a list of overrides, or a mapping of overrides, data and init")
         init = value.get("init")
         if init is not None and init not in out:
-            raise DataError(f"study.runs.{name}.init={init}: no run of that name defined before it (runs start from earlier ones)")
+            raise ConfigError(f"study.runs.{name}.init={init}: no run of that name defined before it (runs start from earlier ones)")
         data = value.get("data")
         out[name] = RunSpec([str(v) for v in value.get("overrides") or []], None if data is None else [str(v) for v in data],
                             None if init is None else str(init))
@@ -162,14 +163,14 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
     and figure out of it). Returns step name ("presets+merge+...", its evaluations) -> (runs, options).
 
     Raises:
-        DataError: an evaluation names a run that ``study.runs`` does not define.
+        ConfigError: an evaluation names a run that ``study.runs`` does not define.
     """
     runs = OmegaConf.to_container(cfg.study.runs, resolve=True)
     groups: dict[tuple, tuple[list[str], list[str], dict]] = {}
     for name, ev in OmegaConf.to_container(cfg.study.evals, resolve=True).items():
         unknown = [r for r in ev["runs"] if r not in runs]
         if unknown:
-            raise DataError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
+            raise ConfigError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
         key = (bool(ev.get("transfer")), tuple(map(str, ev.get("data") or [])), tuple(map(str, ev.get("overrides", []))))
         members, union, _ = groups.setdefault(key, ([], [], ev))
         members.append(name)

@@ -39,10 +39,10 @@ from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
 from ragno.compose.build import build_module
-from ragno.runtime.console import wide_console
 from ragno.data.build import build_datamodule
-from ragno.data.errors import DataError
 from ragno.data.io import write_text_atomic
+from ragno.errors import CheckpointError, ConfigError
+from ragno.runtime.console import wide_console
 from ragno.runtime.speed import StepTimes, channels_last_choice, flag, prepare_network
 from ragno.runtime.threads import apply_cpu_threads
 
@@ -82,7 +82,7 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
     ``ckpt_path=null`` means ``last``: a job requeued after a preemption or a time-out runs the same
     command again in the same job directory and continues from its last checkpoint.
 
-    Raises DataError when an explicit path does not exist.
+    Raises CheckpointError when an explicit path does not exist.
     """
     ckpt = cfg.get("ckpt_path")
     requeued = ckpt is None and bool(os.environ.get("SUBMITIT_EXECUTOR"))
@@ -99,7 +99,7 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
         return str(last)
     path = Path(str(ckpt)).expanduser()
     if not path.is_file():
-        raise DataError(
+        raise CheckpointError(
             f"ckpt_path={ckpt}: no such checkpoint file (use ckpt_path=last with hydra.run.dir=<run dir> "
             "to continue a run from its last checkpoint)"
         )
@@ -124,7 +124,7 @@ def check_multirun_ddp(cfg: DictConfig) -> None:
     """Refuse a Hydra multirun job whose strategy relaunches the command line (``ddp`` and kin).
 
     Lightning's subprocess launcher re-runs ``sys.argv``: inside a sweep that is the whole ``-m``
-    sweep again, once per rank. Raises DataError saying what to do instead. Allowed where the
+    sweep again, once per rank. Raises ConfigError saying what to do instead. Allowed where the
     cluster starts the ranks itself (SLURM tasks, e.g. hydra-submitit-launcher jobs, or torchrun):
     then nothing is relaunched.
     """
@@ -139,7 +139,7 @@ def check_multirun_ddp(cfg: DictConfig) -> None:
         return
     strategy = str(cfg.trainer.get("strategy", "auto"))
     if multirun and world_size(cfg) > 1 and strategy in (*SUBPROCESS_STRATEGIES, "auto"):
-        raise DataError(
+        raise ConfigError(
             f"trainer.strategy={strategy} with {world_size(cfg)} processes in a Hydra multirun (-m): Lightning would "
             "relaunch the whole sweep in every rank. On a SLURM cluster run the sweep's jobs as SLURM jobs: "
             "hydra/launcher=slurm (pip install ragno[cluster]; one task per GPU, Lightning takes its ranks from SLURM); "
@@ -207,24 +207,24 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     kwargs = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items() if v is not None}
     unknown = sorted(set(kwargs) - set(inspect.signature(L.Trainer.__init__).parameters))
     if unknown:
-        raise DataError(f"trainer.{unknown[0]}: lightning.Trainer has no such argument (trainer.* are Trainer arguments)")
+        raise ConfigError(f"trainer.{unknown[0]}: lightning.Trainer has no such argument (trainer.* are Trainer arguments)")
     try:
         return L.Trainer(default_root_dir=str(out), callbacks=callbacks, logger=loggers, **kwargs)
     except (ValueError, TypeError, ImportError, MisconfigurationException) as e:  # a value Lightning refuses
         given = " ".join(f"trainer.{k}={v}" for k, v in kwargs.items() if k in str(e).lower())
-        raise DataError(f"trainer options{' ' + given if given else ''}: {str(e).splitlines()[0]}") from e
+        raise ConfigError(f"trainer options{' ' + given if given else ''}: {str(e).splitlines()[0]}") from e
 
 
 def ema_decay(value: Any) -> float | None:
     """``ema``: None / false (off) or the decay of an exponential moving average of the weights, in (0, 1).
 
     Raises:
-        DataError: anything else (``ema=1``, ``ema=true``, ``ema=fast``).
+        ConfigError: anything else (``ema=1``, ``ema=true``, ``ema=fast``).
     """
     if value is None or value is False:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < float(value) < 1.0:
-        raise DataError(f"ema={value}: the decay of the weights' moving average must be a number in (0, 1), e.g. ema=0.99, "
+        raise ConfigError(f"ema={value}: the decay of the weights' moving average must be a number in (0, 1), e.g. ema=0.99, "
                         "or null (off)")
     return float(value)
 

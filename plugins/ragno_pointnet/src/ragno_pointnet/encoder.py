@@ -24,8 +24,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ragno.data.errors import DataError
 from ragno.data.grid import BEVGrid
+from ragno.errors import ConfigError
 from ragno.models.encoders import grouped_points
 from ragno.models.mlp import VoxelMLP
 from ragno.structures import Batch
@@ -79,7 +79,7 @@ class PointNetEncoder(nn.Module):
                  z_offset: float = -1.0, z_scale: float = 1.0) -> None:
         super().__init__()
         if z_scale <= 0:
-            raise DataError(f"encoder=pointnet option z_scale must be > 0, got {z_scale}")
+            raise ConfigError(f"encoder=pointnet option z_scale must be > 0, got {z_scale}")
         self.grid = grid if grid is not None else BEVGrid()
         self.z_offset, self.z_scale = float(z_offset), float(z_scale)
         self.shared = VoxelMLP(NUM_POINT_INPUTS, hidden, layers)
@@ -91,8 +91,8 @@ class PointNetEncoder(nn.Module):
         """``batch.grouped_points`` [V, K, 4], ``grouped_mask`` [V, K], ``voxel_coords`` [V, 3] -> Tensor[V, width].
 
         Raises:
-            DataError: the batch has no grouped points (``voxel.max_group`` not set) or they do not
-                match the voxels.
+            ConfigError: the batch has no grouped points (``voxel.max_group`` not set).
+            DataError: they do not match the voxels.
         """
         pts, mask = grouped_points(batch, "pointnet")
         x = point_inputs(pts, mask, batch.voxel_coords, self.grid, self.z_offset, self.z_scale)  # [V, K, 9]

@@ -40,7 +40,6 @@ from typing import Any, Iterator, Mapping, Protocol, Sequence
 from omegaconf import DictConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ragno.data.errors import DataError
 from ragno.data.kitti import KittiReader
 from ragno.data.synthetic.files import STATE_DIR, TMP_SUFFIX, remove_temporaries, split_frames, write_atomic, write_text_if_changed  # noqa: F401 (re-exported)
 from ragno.data.synthetic.frame import simulate_frame
@@ -48,6 +47,7 @@ from ragno.data.synthetic.lidar import make_sensor
 from ragno.data.synthetic.records import GENERATOR_VERSION, SimConfig, SimFrame
 from ragno.data.synthetic.write_kitti import KittiWriter
 from ragno.data.synthetic.write_nuscenes import NuScenesWriter
+from ragno.errors import ConfigError, DataError
 from ragno.structures import CLASSES
 
 log = logging.getLogger(__name__)
@@ -95,8 +95,8 @@ def make_writer(fmt: str, root: str | Path, config: SimConfig, options: Mapping[
         if fmt == "nuscenes":
             return NuScenesWriter(Path(root), config, **options)
     except TypeError as e:
-        raise DataError(f"format={fmt}: bad writer option ({e})") from None
-    raise DataError(f"format={fmt!r} must be one of {list(FORMATS)}")
+        raise ConfigError(f"format={fmt}: bad writer option ({e})") from None
+    raise ConfigError(f"format={fmt!r} must be one of {list(FORMATS)}")
 
 
 def make_sim_config(fmt: str, sensor: str | None, seed: int, sim: Mapping[str, Any] | None = None) -> SimConfig:
@@ -105,20 +105,20 @@ def make_sim_config(fmt: str, sensor: str | None, seed: int, sim: Mapping[str, A
     values leave the simulator's default).
 
     Raises:
-        DataError: unknown format or ``sim`` key, or a value ``SimConfig`` refuses (its message names the field).
+        ConfigError: unknown format or ``sim`` key, or a value ``SimConfig`` refuses (its message names the field).
     """
     if fmt not in FORMATS:
-        raise DataError(f"format={fmt!r} must be one of {list(FORMATS)}")
+        raise ConfigError(f"format={fmt!r} must be one of {list(FORMATS)}")
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     if isinstance(sim, DictConfig):
         sim = OmegaConf.to_container(sim, resolve=True)
     extra = {k: v for k, v in dict(sim or {}).items() if v is not None}  # None: the simulator's default
     for key in ("seed", "sensor", "cameras"):
         if key in extra:
-            raise DataError(f"sim.{key}: set it with the '{'format' if key == 'cameras' else key}' option instead")
+            raise ConfigError(f"sim.{key}: set it with the '{'format' if key == 'cameras' else key}' option instead")
     unknown = sorted(set(extra) - fields)
     if unknown:
-        raise DataError(f"sim: unknown simulator option(s) {unknown}; known: {sorted(fields - {'seed', 'sensor', 'cameras'})}")
+        raise ConfigError(f"sim: unknown simulator option(s) {unknown}; known: {sorted(fields - {'seed', 'sensor', 'cameras'})}")
     extra = {k: tuple(v) if isinstance(v, list) else v for k, v in extra.items()}  # SimConfig's fields are tuples
     return SimConfig(seed=int(seed), sensor=sensor or DEFAULT_SENSOR[fmt], cameras="kitti" if fmt == "kitti" else "nuscenes", **extra)
 
@@ -268,7 +268,7 @@ def _synthesize_locked(
 ) -> SynthReport:
     root = writer.root
     if frames < 0:
-        raise DataError(f"frames={frames} must be >= 0")
+        raise ConfigError(f"frames={frames} must be >= 0")
     split_frames(frames, val_fraction)  # checks val_fraction before any work
     expected = _manifest(writer, config, frames, val_fraction, complete=False)
     _check_folder(root, expected)
@@ -309,7 +309,8 @@ def synthesize(
         progress: show a progress bar.
 
     Raises:
-        DataError: the folder holds another config's dataset or foreign files, or a bad option.
+        DataError: the folder holds another config's dataset or foreign files.
+        ConfigError: a bad option.
     """
     if writer.root.is_dir():  # before the lock, which would leave its folder in a foreign directory
         _check_folder(writer.root, _manifest(writer, config, frames, val_fraction, complete=False))
@@ -350,7 +351,8 @@ class SyntheticKitti(KittiReader):
         num_layers: the sensor's lasers; ``None`` takes them from the preset, a value must agree with it.
 
     Raises:
-        DataError: a bad option, or a cache folder holding something else (see ``synthesize``).
+        ConfigError: a bad option.
+        DataError: a cache folder holding something else (see ``synthesize``).
     """
 
     def __init__(
@@ -372,11 +374,13 @@ class SyntheticKitti(KittiReader):
     ) -> None:
 
         if camera != "image_2":
-            raise DataError(f"data.camera={camera!r}: the synthetic KITTI dataset has only the image_2 camera")
+            raise ConfigError(f"data.camera={camera!r}: the synthetic KITTI dataset has only the image_2 camera")
         config = make_sim_config("kitti", sensor, seed, sim)
         lasers = make_sensor(config).num_layers
         if num_layers is not None and int(num_layers) != lasers:
-            raise DataError(f"data.num_layers={num_layers} but sensor {config.sensor!r} has {lasers} lasers: set data.num_layers={lasers}")
+            raise ConfigError(
+                f"data.num_layers={num_layers} but sensor {config.sensor!r} has {lasers} lasers: set data.num_layers={lasers}"
+            )
         self.config = config
         with cached_dataset("kitti", root, config, frames, val_fraction, workers, progress) as (writer, self.report):
             self.fingerprint = self.report.fingerprint

@@ -10,7 +10,7 @@ import os
 import shutil
 from pathlib import Path
 
-from ragno.data.errors import DataError
+from ragno.errors import ConfigError
 
 #: The folder of the generator's own state (lock, per-frame fragments) inside a dataset folder.
 STATE_DIR = ".ragno_synth"
@@ -48,6 +48,6 @@ def split_frames(frames: int, val_fraction: float) -> tuple[range, range]:
     Frames are independent random scenes, so the last ones are as good a sample as any.
     """
     if not 0.0 <= val_fraction <= 1.0:
-        raise DataError(f"val_fraction={val_fraction} must lie in [0, 1]")
+        raise ConfigError(f"val_fraction={val_fraction} must lie in [0, 1]")
     n_val = int(round(frames * val_fraction))
     return range(0, frames - n_val), range(frames - n_val, frames)

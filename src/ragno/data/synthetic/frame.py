@@ -19,11 +19,9 @@ import time
 
 import numpy as np
 
-from ragno.data.errors import DataError
 from ragno.data.synthetic.camera import make_cameras, render
 from ragno.data.synthetic.labels import make_labels
 from ragno.data.synthetic.lidar import make_sensor, scan
-from ragno.data.synthetic.scene import make_scene
 from ragno.data.synthetic.records import (  # noqa: F401  (the records, re-exported: ragno.data.synthetic.frame.SimConfig, ...)
     DISTRACTOR_KINDS,
     GENERATOR_VERSION,
@@ -36,7 +34,8 @@ from ragno.data.synthetic.records import (  # noqa: F401  (the records, re-expor
     SimFrame,
     SimObject,
 )
-
+from ragno.data.synthetic.scene import make_scene
+from ragno.errors import ConfigError
 
 #: Independent random streams of a frame: the scene does not depend on the sensors, so one seed
 #: gives the same street seen by an HDL-64, an HDL-32 or a VLP-16.
@@ -46,7 +45,7 @@ STREAMS = ("scene", "lidar", "camera")
 def frame_rng(seed: int, index: int, stream: str = "scene") -> np.random.Generator:
     """The random generator of one stream of frame ``index`` (independent of every other frame and stream)."""
     if index < 0:
-        raise DataError(f"synthetic frame index must be >= 0, got {index}")
+        raise ConfigError(f"synthetic frame index must be >= 0, got {index}")
     key = STREAMS.index(stream)
     return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index), 0x52A6, key]))
 

@@ -17,12 +17,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ragno.data.errors import DataError
-from ragno.data.synthetic.sensors import HDL32E_ELEVATIONS, PRESETS, SensorPreset  # noqa: F401  (re-exported)
-from ragno.data.synthetic.records import SimConfig
 from ragno.data.synthetic.materials import REFLECTIVITY
 from ragno.data.synthetic.raycast import Hits, RayGrid, cast, rects_from_bounds, surface
+from ragno.data.synthetic.records import SimConfig
 from ragno.data.synthetic.scene import Scene
+from ragno.data.synthetic.sensors import HDL32E_ELEVATIONS, PRESETS, SensorPreset  # noqa: F401  (re-exported)
+from ragno.errors import ConfigError
 
 _ANGLE_MARGIN = math.radians(0.05)  # widen the culling bounds: rays at the boundary must be tested
 
@@ -59,7 +59,7 @@ def make_sensor(config: SimConfig) -> SensorPreset:
         if value is not None:
             sensor = replace(sensor, **{name: float(value)})
     if not 0 < sensor.azimuth_res_deg <= 5 or sensor.range_noise < 0 or not 0 <= sensor.dropout < 1:
-        raise DataError(f"synthetic data config: bad LiDAR settings {sensor}")
+        raise ConfigError(f"synthetic data config: bad LiDAR settings {sensor}")
     return sensor
 
 
@@ -128,7 +128,7 @@ def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator, object_re
         intensity_scale: factor on every intensity (before clipping to [0, 1]).
 
     Raises:
-        DataError: a laser row has no return at all (an elevation table that looks only at the sky),
+        ConfigError: a laser row has no return at all (an elevation table that looks only at the sky),
             which would make the rows unrecoverable from the scan order.
     """
     hits, grid = cast_lidar(scene, sensor)
@@ -147,7 +147,7 @@ def scan(scene: Scene, sensor: SensorPreset, rng: np.random.Generator, object_re
     ring = idx // cols
     empty = np.flatnonzero(np.bincount(ring, minlength=sensor.num_layers) == 0)
     if empty.size:
-        raise DataError(
+        raise ConfigError(
             f"synthetic LiDAR {sensor.name}: laser rows {empty.tolist()} (elevations "
             f"{[sensor.elevations_deg[i] for i in empty]} deg) have no return in this scene"
         )

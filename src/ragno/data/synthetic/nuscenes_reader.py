@@ -13,10 +13,10 @@ import logging
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ragno.data.errors import DataError
 from ragno.data.nuscenes import DEFAULT_CAMERAS, NuScenesReader
 from ragno.data.synthetic.cache import cached_dataset, make_sim_config
 from ragno.data.synthetic.write_nuscenes import SPLITS
+from ragno.errors import ConfigError
 from ragno.structures import CLASSES
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,8 @@ class SyntheticNuScenes(NuScenesReader):
         cameras, classes, min_lidar_points: as ``NuScenesReader``.
 
     Raises:
-        DataError: a bad option or split, or a cache folder holding something else.
+        ConfigError: a bad option or split.
+        DataError: a cache folder holding something else.
     """
 
     def __init__(
@@ -58,7 +59,7 @@ class SyntheticNuScenes(NuScenesReader):
         progress: bool = True,
     ) -> None:
         if split not in ("train", "val", "trainval"):
-            raise DataError(f"split={split!r}: the simulated nuScenes set has the splits train, val and trainval")
+            raise ConfigError(f"split={split!r}: the simulated nuScenes set has the splits train, val and trainval")
         config = make_sim_config("nuscenes", sensor, seed, sim)
         options = {"frames_per_scene": int(frames_per_scene)}
         self.config = config

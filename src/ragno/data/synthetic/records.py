@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ragno.data.errors import DataError
 from ragno.data.synthetic.sensors import PRESETS, SensorPreset
+from ragno.errors import ConfigError
 
 LABELLED_KINDS: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 DISTRACTOR_KINDS: tuple[str, ...] = ("Pole", "Tree", "Bin", "Trailer", "Van-like")
@@ -219,33 +219,33 @@ class SimConfig:
     def __post_init__(self) -> None:
         where = "synthetic data config"
         if self.sensor not in PRESETS:
-            raise DataError(f"{where}: sensor={self.sensor!r} is not one of {sorted(PRESETS)}")
+            raise ConfigError(f"{where}: sensor={self.sensor!r} is not one of {sorted(PRESETS)}")
         if self.cameras not in ("kitti", "nuscenes"):
-            raise DataError(f"{where}: cameras={self.cameras!r} must be 'kitti' or 'nuscenes'")
+            raise ConfigError(f"{where}: cameras={self.cameras!r} must be 'kitti' or 'nuscenes'")
         for name in ("image_width", "image_height", "surround_width", "surround_height"):
             if int(getattr(self, name)) < 8:
-                raise DataError(f"{where}: {name}={getattr(self, name)} must be >= 8 pixels")
+                raise ConfigError(f"{where}: {name}={getattr(self, name)} must be >= 8 pixels")
         for name in ("num_labelled", "num_distractors"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
-                raise DataError(f"{where}: {name}={getattr(self, name)} must be (min, max) with 0 <= min <= max")
+                raise ConfigError(f"{where}: {name}={getattr(self, name)} must be (min, max) with 0 <= min <= max")
         if len(self.class_weights) != 3 or min(self.class_weights) < 0 or sum(self.class_weights) <= 0:
-            raise DataError(f"{where}: class_weights={self.class_weights} must be 3 non-negative weights, not all 0")
+            raise ConfigError(f"{where}: class_weights={self.class_weights} must be 3 non-negative weights, not all 0")
         if not 0 < self.min_distance < self.max_distance:
-            raise DataError(f"{where}: need 0 < min_distance < max_distance, got {self.min_distance}, {self.max_distance}")
+            raise ConfigError(f"{where}: need 0 < min_distance < max_distance, got {self.min_distance}, {self.max_distance}")
         if self.front_fraction is not None and not 0 <= self.front_fraction <= 1:
-            raise DataError(f"{where}: front_fraction={self.front_fraction} must be in [0, 1]")
+            raise ConfigError(f"{where}: front_fraction={self.front_fraction} must be in [0, 1]")
         if self.elevations_deg is not None and (len(self.elevations_deg) < 2 or np.any(np.diff(self.elevations_deg) >= 0)):
-            raise DataError(f"{where}: elevations_deg must hold >= 2 strictly decreasing angles (top laser first)")
+            raise ConfigError(f"{where}: elevations_deg must hold >= 2 strictly decreasing angles (top laser first)")
         if self.object_sizes not in ("kitti", "nuscenes"):
-            raise DataError(f"{where}: object_sizes={self.object_sizes!r} must be 'kitti' or 'nuscenes'")
+            raise ConfigError(f"{where}: object_sizes={self.object_sizes!r} must be 'kitti' or 'nuscenes'")
         if self.object_return is not None and (
             len(self.object_return) != 2 or not 0 <= self.object_return[0] <= 1 or not self.object_return[1] > 0
         ):
-            raise DataError(f"{where}: object_return={self.object_return} must be [dark_fraction in [0, 1], falloff_m > 0] or null")
+            raise ConfigError(f"{where}: object_return={self.object_return} must be [dark_fraction in [0, 1], falloff_m > 0] or null")
         for name in ("intensity_scale", "image_brightness", "image_saturation"):
             if not 0 <= float(getattr(self, name)) <= 10:
-                raise DataError(f"{where}: {name}={getattr(self, name)} must be a factor in [0, 10]")
+                raise ConfigError(f"{where}: {name}={getattr(self, name)} must be a factor in [0, 10]")
 
     @property
     def front_share(self) -> float:

@@ -47,11 +47,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ragno.data.errors import DataError
 from ragno.data.nuscenes import DEFAULT_CAMERAS, LIDAR_CHANNEL, NUM_LAYERS, RIDER_ATTRIBUTE
 from ragno.data.synthetic.files import STATE_DIR, TMP_SUFFIX, split_frames, write_atomic, write_text_if_changed
 from ragno.data.synthetic.lidar import make_sensor
 from ragno.data.synthetic.records import SimConfig, SimFrame, SimObject
+from ragno.errors import ConfigError
 
 #: LIDAR_TOP position on the ego (m, ego frame), as on the nuScenes car; z is the sensor's mount height.
 LIDAR_XY = (0.985793, 0.0)
@@ -195,14 +195,14 @@ class NuScenesWriter:
             raise ValueError(f"NuScenesWriter needs SimConfig(cameras='nuscenes'), got {config.cameras!r}")
         lasers = make_sensor(config).num_layers
         if lasers != NUM_LAYERS:
-            raise DataError(
+            raise ConfigError(
                 f"sensor={config.sensor!r} has {lasers} lasers but the nuScenes layout holds a {NUM_LAYERS}-laser "
                 "LIDAR_TOP (rings 0-31, as NuScenesReader reads them): use sensor=hdl32 or a 32-angle elevation table"
             )
         if int(frames_per_scene) < 1:
-            raise DataError(f"nuscenes.frames_per_scene={frames_per_scene} must be >= 1")
+            raise ConfigError(f"nuscenes.frames_per_scene={frames_per_scene} must be >= 1")
         if not version or "/" in version:
-            raise DataError(f"nuscenes.version={version!r} must be a folder name")
+            raise ConfigError(f"nuscenes.version={version!r} must be a folder name")
         self.root = Path(root)
         self.version = version
         self.frames_per_scene = int(frames_per_scene)

@@ -1,0 +1,35 @@
+"""ragno's errors: one base class, and beneath it what went wrong.
+
+Every message is one line that names the culprit (the option with its value, the file, the
+checkpoint) and what is wrong with it; ``ragno``'s command line catches :class:`RagnoError`, prints
+``error: <message>`` and exits with status 2, without a stack trace. Anything else that escapes is
+a bug and keeps its traceback.
+
+    RagnoError
+    ├── ConfigError       a bad option, or components that do not go together
+    ├── DataError         bad input data: a file that is missing, unreadable or malformed
+    └── CheckpointError   a checkpoint that cannot be read or does not fit the network
+
+Each is also a ``ValueError``, as ``DataError`` always was, so code that caught that keeps working.
+"""
+
+from __future__ import annotations
+
+
+class RagnoError(ValueError):
+    """The base of every error ragno raises on purpose: a one-line message naming the culprit."""
+
+
+class ConfigError(RagnoError):
+    """A bad option (its name and value in the message), or component choices that do not go together."""
+
+
+class DataError(RagnoError):
+    """Bad input data: the message names the file (or the split, the frame) and what is wrong."""
+
+
+class CheckpointError(RagnoError):
+    """A checkpoint that is missing, damaged, or holds a network that the config cannot rebuild."""
+
+
+__all__ = ["RagnoError", "ConfigError", "DataError", "CheckpointError"]
