@@ -98,7 +98,7 @@ def test_step_times_callback_times_each_step_and_gives_the_compile_seconds(caplo
         cb.on_train_batch_end(_Trainer(), _Module(), None, None, i)
     assert len(cb.times.seconds) == 4 and cb.times.seconds[0] >= 0.30
     assert 0.25 <= cb.compile_seconds() <= cb.times.seconds[0]
-    with caplog.at_level(logging.INFO, logger="ragno.speed"):
+    with caplog.at_level(logging.INFO, logger="ragno.runtime.speed"):
         cb.on_fit_end(_Trainer(), _Module())
     assert "first training step took" in caplog.text
 
