@@ -79,8 +79,10 @@ plugins:
             signature_crossrefs: false
             heading_level: 2
 
+# Strict: a dead link or anchor, or a nav entry without its page, fails the build. A page left out of
+# the nav (a new report that a command wrote under docs/results/) is only reported: add it to the nav.
 validation:
-  omitted_files: warn
+  omitted_files: info
   absolute_links: warn
   unrecognized_links: warn
   anchors: warn
