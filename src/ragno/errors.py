@@ -1,7 +1,7 @@
 """ragno's errors: one base class, and beneath it what went wrong.
 
 Every message is one line that names the culprit (the option with its value, the file, the
-checkpoint) and what is wrong with it; ``ragno``'s command line catches :class:`RagnoError`, prints
+checkpoint) and what is wrong with it; ``ragno``'s command line catches ``RagnoError``, prints
 ``error: <message>`` and exits with status 2, without a stack trace. Anything else that escapes is
 a bug and keeps its traceback.
 

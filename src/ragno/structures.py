@@ -286,15 +286,19 @@ class Batch:
         images (Tensor[B, 3, H, W], float32): RGB in [0, 1], zero-padded to the largest image.
         image_sizes (Tensor[B, 2], long): (height, width) of each real image inside the padding.
         lidar_to_image (Tensor[B, 3, 4]): per-sample projection.
-        voxel_features (Tensor[V, 15]), voxel_num_points (Tensor[V]), main_pixels (Tensor[V, 2]):
-            all samples' voxels, concatenated.
+        voxel_features (Tensor[V, 15]): the NDT features of all samples' voxels, concatenated.
+        voxel_num_points (Tensor[V], long): points per voxel (>= 1).
+        main_pixels (Tensor[V, 2]): each voxel's main point's pixel in its sample's image.
         voxel_coords (Tensor[V, 3], long): (sample index, ix, iy).
-        grouped_points (Tensor[V, K, 4] | None), grouped_mask (Tensor[V, K] | None).
-        heatmap (Tensor[B, C, NXo, NYo] | None), regression (Tensor[B, 3, NXo, NYo] | None),
-        positive (Tensor[B, NXo, NYo] | None): targets, ``None`` without labels.
+        grouped_points (Tensor[V, K, 4] | None): each voxel's first K points (x, y, z, intensity), zero padded.
+        grouped_mask (Tensor[V, K] | None): True for a real point of ``grouped_points``.
+        heatmap (Tensor[B, C, NXo, NYo] | None): the class heatmap targets, ``None`` without labels.
+        regression (Tensor[B, 3, NXo, NYo] | None): the (dx, dy, s) targets, ``None`` without labels.
+        positive (Tensor[B, NXo, NYo] | None): the cells with a regression target, ``None`` without labels.
         ignore (Tensor[B, NXo, NYo] bool | None): cells of ``IGNORE`` boxes, no heatmap loss there.
-        boxes: ground-truth boxes per sample; dontcare: image regions per sample.
-        infos: provenance per sample.
+        boxes (list): ground-truth boxes per sample.
+        dontcare (list): image regions per sample.
+        infos (list): provenance per sample.
     """
 
     images: Tensor

@@ -7,19 +7,13 @@ the same order.
 ``NDTEncoder`` normalises the 15 NDT features before its linear layers (decision), so that every
 input is dimensionless and of order 1 wherever the voxel is:
 
-=====================  =======================================================================
-inputs (18)            value
-=====================  =======================================================================
-mean x, y; min x, y;   (value - cell centre) / cell: the position inside the voxel's own column,
-max x, y  (6)          in [-0.5, 0.5] (absolute metres would be ~800 cells' worth of scale)
-mean z, min z, max z   (z - z_offset) / z_scale (defaults -1 m and 1 m: about the middle and the
-(3)                    height of cars for a roof LiDAR ~1.7 m above the road)
-covariance (6)         cov_ij / (s_i s_j) with s = (cell, cell, z_scale): the xy block is bounded
-                       by 1/4 and, by Cauchy-Schwarz, the cross terms by the z spread
-log count (1)          log(num_points): the density, which falls with range and layers kept
-cell position (2)      cell centre mapped to [-1, 1] over the grid's x and y ranges: where the
-                       voxel is (range), which the relative means above no longer say
-=====================  =======================================================================
+| inputs (18) | value |
+|---|---|
+| mean x, y; min x, y; max x, y (6) | (value - cell centre) / cell: the position inside the voxel's own column, in [-0.5, 0.5] (absolute metres would be ~800 cells' worth of scale) |
+| mean z, min z, max z (3) | (z - z_offset) / z_scale (defaults -1 m and 1 m: about the middle and the height of cars for a roof LiDAR ~1.7 m above the road) |
+| covariance (6) | cov_ij / (s_i s_j) with s = (cell, cell, z_scale): the xy block is bounded by 1/4 and, by Cauchy-Schwarz, the cross terms by the z spread |
+| log count (1) | log(num_points): the density, which falls with range and layers kept |
+| cell position (2) | cell centre mapped to [-1, 1] over the grid's x and y ranges: where the voxel is (range), which the relative means above no longer say |
 
 ``subcell=True`` (an option, off by default) adds 2 inputs: the voxel's mean x, y relative to the
 centre of the *output* cell it falls in, over the output cell's side (in [-0.5, 0.5]): where inside

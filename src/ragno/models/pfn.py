@@ -7,13 +7,11 @@ Each point of a pillar (a column voxel of the BEV grid; ``voxel.max_group`` = K 
 pillar, the first ones in input order, see ``ragno.data.voxelize``) is decorated as in the original
 (Lang et al. 2019, and OpenPCDet's PillarVFE with absolute coordinates):
 
-==========================  =================================================================
-inputs (10)                 value (m, as read: no normalisation, the batch norm scales them)
-==========================  =================================================================
-x, y, z, intensity (4)      the point
-x, y, z - pillar mean (3)   offset to the mean of the pillar's kept points
-x, y, z - pillar centre (3) offset to the pillar's column centre (cell centre, ``z_offset``)
-==========================  =================================================================
+| inputs (10) | value (m, as read: no normalisation, the batch norm scales them) |
+|---|---|
+| x, y, z, intensity (4) | the point |
+| x, y, z - pillar mean (3) | offset to the mean of the pillar's kept points |
+| x, y, z - pillar centre (3) | offset to the pillar's column centre (cell centre, ``z_offset``) |
 
 Decisions:
 
