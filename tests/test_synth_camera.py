@@ -18,7 +18,7 @@ from ragno.data.synthetic.camera import (
     projected_bounds,
     render,
 )
-from ragno.data.synthetic.frame import SimObject
+from ragno.data.synthetic.records import SimObject
 from ragno.data.synthetic.labels import box_corners, make_labels, occlusion_level, truncation
 from ragno.data.synthetic.scene import Lighting, build_scene, flat_ground
 
@@ -215,7 +215,8 @@ def test_rendering_is_deterministic():
 def test_tone_sets_brightness_and_saturation():
     from dataclasses import replace as _replace
 
-    from ragno.data.synthetic.frame import CameraView, SimConfig, tone
+    from ragno.data.synthetic.frame import tone
+    from ragno.data.synthetic.records import CameraView, SimConfig
 
     img = np.array([[[200, 100, 0], [10, 20, 30]]], dtype=np.uint8)
     view = CameraView(image=img, camera=None, instance_map=np.zeros((1, 2), np.int32), depth=np.zeros((1, 2), np.float32))

@@ -22,18 +22,7 @@ import numpy as np
 from ragno.data.synthetic.camera import make_cameras, render
 from ragno.data.synthetic.labels import make_labels
 from ragno.data.synthetic.lidar import make_sensor, scan
-from ragno.data.synthetic.records import (  # noqa: F401  (the records, re-exported: ragno.data.synthetic.frame.SimConfig, ...)
-    DISTRACTOR_KINDS,
-    GENERATOR_VERSION,
-    LABELLED_KINDS,
-    CameraModel,
-    CameraView,
-    ObjectLabel,
-    SensorPreset,
-    SimConfig,
-    SimFrame,
-    SimObject,
-)
+from ragno.data.synthetic.records import CameraView, SimConfig, SimFrame
 from ragno.data.synthetic.scene import make_scene
 from ragno.errors import ConfigError
 
