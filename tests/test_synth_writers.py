@@ -19,15 +19,8 @@ from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.nuscenes import NuScenesReader
 from ragno.data.quaternion import quaternion_to_matrix
 from ragno.data.synthetic import CameraModel, CameraView, ObjectLabel, SensorPreset, SimConfig, SimFrame, SimObject, simulate_frame
-from ragno.data.synthetic.cache import (
-    MANIFEST,
-    MIN_FRAMES_PER_WORKER,
-    TMP_SUFFIX,
-    make_sim_config,
-    make_writer,
-    split_frames,
-    synthesize,
-)
+from ragno.data.synthetic.cache import MANIFEST, MIN_FRAMES_PER_WORKER, make_sim_config, make_writer, synthesize
+from ragno.data.synthetic.files import TMP_SUFFIX, split_frames
 from ragno.data.synthetic.write_kitti import calib_text, kitti_calib
 from ragno.data.synthetic.write_nuscenes import matrix_to_quaternion, visibility_token
 from ragno.errors import ConfigError, DataError

@@ -41,7 +41,7 @@ from omegaconf import DictConfig, OmegaConf
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ragno.data.kitti import KittiReader
-from ragno.data.synthetic.files import STATE_DIR, TMP_SUFFIX, remove_temporaries, split_frames, write_atomic, write_text_if_changed  # noqa: F401 (re-exported)
+from ragno.data.synthetic.files import STATE_DIR, remove_temporaries, split_frames, write_text_if_changed
 from ragno.data.synthetic.frame import simulate_frame
 from ragno.data.synthetic.lidar import make_sensor
 from ragno.data.synthetic.records import GENERATOR_VERSION, SimConfig, SimFrame

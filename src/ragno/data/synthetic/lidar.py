@@ -21,7 +21,7 @@ from ragno.data.synthetic.materials import REFLECTIVITY
 from ragno.data.synthetic.raycast import Hits, RayGrid, cast, rects_from_bounds, surface
 from ragno.data.synthetic.records import SimConfig
 from ragno.data.synthetic.scene import Scene
-from ragno.data.synthetic.sensors import HDL32E_ELEVATIONS, PRESETS, SensorPreset  # noqa: F401  (re-exported)
+from ragno.data.synthetic.sensors import PRESETS, SensorPreset
 from ragno.errors import ConfigError
 
 _ANGLE_MARGIN = math.radians(0.05)  # widen the culling bounds: rays at the boundary must be tested
