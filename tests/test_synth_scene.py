@@ -136,3 +136,32 @@ def test_class_proportions_and_sizes():
     # Distractors of pedestrian-like footprint and height exist (poles, trunks).
     poles = [o for o in objects if o.kind == "Pole" and 1.5 < o.size[2] < 3.5]
     assert poles
+
+
+def test_open_fraction_leaves_blocks_out_and_opens_the_far_ground():
+    """open_fraction=0 is the closed street canyon of every earlier version (same scenes, same
+    fingerprint); 1 leaves every block out; in between, fewer facades and more far ground returns."""
+    from ragno.data.synthetic.materials import M
+
+    def facades(scene) -> int:
+        return int((scene.prims.material == M["facade"]).sum())
+
+    closed, half, open_ = (_scenes(4, open_fraction=f) for f in (0.0, 0.5, 1.0))
+    assert SimConfig(open_fraction=0.0).fingerprint() == SimConfig().fingerprint() != SimConfig(open_fraction=0.5).fingerprint()
+    assert all(facades(s) >= 10 for s in closed) and all(facades(s) == 0 for s in open_)
+    assert sum(map(facades, closed)) > 1.3 * sum(map(facades, half)) > 0
+    # the objects are drawn after the blocks: leaving blocks out changes the draws, but not the kinds' mix
+    assert all(len(s.objects) > 0 for s in half)
+    with pytest.raises(ConfigError, match="open_fraction"):
+        SimConfig(open_fraction=1.5)
+
+    def far_ground(**kw) -> int:  # returns 30-60 m away within 0.3 m of the ground
+        cfg = SimConfig(seed=0, sensor="hdl32", cameras="nuscenes", surround_width=160, surround_height=90, **kw)
+        n = 0
+        for i in range(3):
+            f = simulate_frame(cfg, i)
+            r = np.hypot(f.points[:, 0], f.points[:, 1])
+            n += int(((r > 30) & (r < 60) & (f.points[:, 2] < -1.84 + 0.3)).sum())
+        return n
+
+    assert far_ground(open_fraction=0.6) > 1.3 * far_ground()

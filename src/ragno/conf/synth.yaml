@@ -36,6 +36,7 @@ sim:                 # simulator options (ragno.data.synthetic.SimConfig); null 
   intensity_scale: null    # factor on every return's intensity
   image_brightness: null   # gain of the rendered images
   image_saturation: null   # colour saturation of the rendered images (0: grey)
+  open_fraction: null      # chance that a building block is left out (open ground: car parks, plazas); null = 0, closed canyons
 nuscenes:
   version: v1.0-mini
   frames_per_scene: 10

@@ -31,6 +31,7 @@ sim:                 # simulator options (ragno.data.synthetic.SimConfig); null 
   intensity_scale: null    # factor on every return's intensity
   image_brightness: null   # gain of the rendered images
   image_saturation: null   # colour saturation of the rendered images (0: grey)
+  open_fraction: null      # chance that a building block is left out (open ground: car parks, plazas); null = 0, closed canyons
 workers: 0             # generation processes, 0 = one per CPU core
 camera: image_2
 num_layers: 64         # lasers of the sensor (checked against it)

@@ -34,6 +34,7 @@ sim:
   intensity_scale: 0.25    # real median intensity 0.03 (ground), 0.01 (objects): ~0.2x the simulator's
   image_brightness: 1.5    # real mean RGB 0.43 against the simulator's 0.28
   image_saturation: 0.55   # real HSV saturation 0.13 against 0.24
+  open_fraction: null      # chance that a building block is left out (open ground); null = 0, closed street canyons
 workers: 0             # generation processes, 0 = one per CPU core
 num_layers: 32
 cameras: [CAM_FRONT, CAM_FRONT_LEFT, CAM_FRONT_RIGHT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]

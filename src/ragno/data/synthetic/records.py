@@ -189,6 +189,9 @@ class SimConfig:
             simulator's reflectivity model, docs/results/sim2real.md).
         image_brightness, image_saturation (float): the rendered images' gain and colour saturation (1: as
             shaded; saturation 0: grey).
+        open_fraction (float): the chance that a building block beside or across the street is left out
+            (open ground: car parks, plazas, side streets; real nuScenes scenes are far more open than street
+            canyons, docs/results/sim2real.md). 0: closed canyons, the scenes of every version before it.
     """
 
     seed: int = 0
@@ -215,6 +218,7 @@ class SimConfig:
     intensity_scale: float = 1.0
     image_brightness: float = 1.0
     image_saturation: float = 1.0
+    open_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         where = "synthetic data config"
@@ -243,6 +247,8 @@ class SimConfig:
             len(self.object_return) != 2 or not 0 <= self.object_return[0] <= 1 or not self.object_return[1] > 0
         ):
             raise ConfigError(f"{where}: object_return={self.object_return} must be [dark_fraction in [0, 1], falloff_m > 0] or null")
+        if not 0 <= float(self.open_fraction) <= 1:
+            raise ConfigError(f"{where}: open_fraction={self.open_fraction} must be a chance in [0, 1]")
         for name in ("intensity_scale", "image_brightness", "image_saturation"):
             if not 0 <= float(getattr(self, name)) <= 10:
                 raise ConfigError(f"{where}: {name}={getattr(self, name)} must be a factor in [0, 10]")
@@ -256,11 +262,15 @@ class SimConfig:
 
     def fingerprint(self) -> str:
         """Stable 16-hex-digit hash of every field (and the generator version), for cache directories."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                  if not (f.name in HASHED_UNLESS_DEFAULT and getattr(self, f.name) == f.default)}
         fields["_generator"] = GENERATOR_VERSION
         text = json.dumps(fields, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 #: Bumped whenever the simulator's output for a given config changes (invalidates caches).
+#: Fields added after GENERATOR_VERSION 2 whose default draws and makes exactly what the version made
+#: before them: left out of the fingerprint at their default, so existing caches stay valid.
+HASHED_UNLESS_DEFAULT = frozenset({"open_fraction"})
 GENERATOR_VERSION = 2  # 2: the HDL-32E's elevations as measured on nuScenes (sensors.PRESETS)

@@ -136,22 +136,34 @@ def _building(parts: PartList, rng: np.random.Generator, ground: Ground, s: floa
               ground.street_yaw, -1, "facade", color, window)
 
 
-def _buildings(parts: PartList, rng: np.random.Generator, ground: Ground, walk_right: float, walk_left: float) -> None:
-    """Blocks along both sides of the street, and across it ahead and behind."""
+def _buildings(parts: PartList, rng: np.random.Generator, ground: Ground, walk_right: float, walk_left: float,
+               open_fraction: float = 0.0) -> None:
+    """Blocks along both sides of the street, and across it ahead and behind.
+
+    ``open_fraction``: the chance that a block is left out (open ground behind the sidewalk: a car park,
+    a plaza, a side street), drawn per block after its size; 0 draws nothing more, so the scenes of a
+    seed are the closed street canyons they always were.
+    """
+    def left_out() -> bool:
+        return open_fraction > 0 and rng.random() < open_fraction
+
     for side, edge in ((1.0, ground.road_max + walk_left), (-1.0, ground.road_min - walk_right)):
         s = -115.0
         while s < 115.0:
             length = rng.uniform(8.0, 30.0)
             setback = rng.uniform(0.0, 1.5) if rng.random() < 0.4 else 0.0
             depth = rng.uniform(8.0, 16.0)
-            _building(parts, rng, ground, s + length / 2, edge + side * (setback + depth / 2), length, depth,
-                      rng.uniform(7.0, 25.0))
+            height = rng.uniform(7.0, 25.0)
+            if not left_out():
+                _building(parts, rng, ground, s + length / 2, edge + side * (setback + depth / 2), length, depth, height)
             s += length + (rng.uniform(1.5, 4.0) if rng.random() < 0.25 else 0.0)
     span = ground.road_max - ground.road_min + walk_left + walk_right + 60.0
     middle = (ground.road_max + walk_left + ground.road_min - walk_right) / 2
     for s_end in (rng.uniform(62.0, 95.0), -rng.uniform(62.0, 95.0)):
         depth = 15.0
-        _building(parts, rng, ground, s_end + math.copysign(depth / 2, s_end), middle, depth, span, rng.uniform(12.0, 30.0))
+        height = rng.uniform(12.0, 30.0)
+        if not left_out():
+            _building(parts, rng, ground, s_end + math.copysign(depth / 2, s_end), middle, depth, span, height)
 
 
 def _zone(rng: np.random.Generator, kind: str, ground: Ground, walk_right: float, walk_left: float,
@@ -281,7 +293,7 @@ def make_scene(config: SimConfig, sensor: SensorPreset, rng: np.random.Generator
     """
     ground, walk_right, walk_left = _street(rng, config, sensor)
     parts = PartList()
-    _buildings(parts, rng, ground, walk_right, walk_left)
+    _buildings(parts, rng, ground, walk_right, walk_left, config.open_fraction)
     weights = np.asarray(config.class_weights, dtype=float)
     n_lab = int(rng.integers(config.num_labelled[0], config.num_labelled[1] + 1))
     n_dis = int(rng.integers(config.num_distractors[0], config.num_distractors[1] + 1))
