@@ -150,7 +150,7 @@ def test_open_fraction_leaves_blocks_out_and_opens_the_far_ground():
     assert SimConfig(open_fraction=0.0).fingerprint() == SimConfig().fingerprint() != SimConfig(open_fraction=0.5).fingerprint()
     assert all(facades(s) >= 10 for s in closed) and all(facades(s) == 0 for s in open_)
     assert sum(map(facades, closed)) > 1.3 * sum(map(facades, half)) > 0
-    # the objects are drawn after the blocks: leaving blocks out changes the draws, but not the kinds' mix
+    # the objects are placed after the blocks: every scene with open ground still holds objects
     assert all(len(s.objects) > 0 for s in half)
     with pytest.raises(ConfigError, match="open_fraction"):
         SimConfig(open_fraction=1.5)
