@@ -12,6 +12,9 @@ from omegaconf import OmegaConf
 
 import ragno
 from ragno.data.augment import (
+    GlobalRotation,
+    GlobalScaling,
+    transform_sample,
     Augment,
     ColorJitter,
     HorizontalFlip,
@@ -441,6 +444,10 @@ def test_jitter_image_hand_computed() -> None:
         lambda: ColorJitter(hue=0.7),
         lambda: ColorJitter(brightness=-0.1),
         lambda: Augment([3]),
+        lambda: GlobalRotation(max_angle=200),
+        lambda: GlobalRotation(p=-0.1),
+        lambda: GlobalScaling(low=1.1, high=1.0),
+        lambda: GlobalScaling(low=0.0, high=1.0),
     ],
 )
 def test_bad_options_are_refused(make) -> None:
@@ -466,6 +473,82 @@ def test_configs_instantiate_and_run() -> None:
     assert instantiate(cfg)(s, torch.Generator()) is s
 
 
+def test_global_config_adds_rotation_and_scaling_to_the_paper_stages() -> None:
+    glob = instantiate(OmegaConf.load(CONF / "global.yaml"))
+    assert [type(x) for x in glob.stages] == [LabelCrop, GlobalRotation, GlobalScaling, HorizontalFlip, ColorJitter]
+    rot, scale = glob.stages[1:3]
+    assert (rot.max_angle, rot.p, scale.low, scale.high, scale.p) == (22.5, 1.0, 0.95, 1.05, 1.0)
+    default = OmegaConf.to_container(OmegaConf.load(CONF / "default.yaml"))["stages"]
+    same = OmegaConf.to_container(OmegaConf.load(CONF / "global.yaml"))["stages"]
+    assert [same[0], *same[3:]] == default  # the paper's stages, unchanged
+
+
+# ----------------------------------------------------------------------------------------------
+# Global rotation and scaling
+# ----------------------------------------------------------------------------------------------
+
+
+def test_transform_sample_hand_computed(hand_sample: Sample) -> None:
+    s = FovFilter()(hand_sample)
+    out = transform_sample(s, math.pi / 2, 2.0)
+    x, y, z = s.points[:, 0], s.points[:, 1], s.points[:, 2]
+    assert torch.allclose(out.points[:, :3], torch.stack([-2 * y, 2 * x, 2 * z], dim=1), atol=1e-4)
+    assert torch.equal(out.points[:, 3], s.points[:, 3]) and torch.equal(out.layer, s.layer)
+    b, ob = s.boxes, out.boxes
+    assert torch.allclose(ob.center, torch.stack([-2 * b.center[:, 1], 2 * b.center[:, 0], 2 * b.center[:, 2]], 1), atol=1e-4)
+    assert torch.allclose(ob.size, 2 * b.size)
+    # yaw + 90 degrees, wrapped into [-pi, pi)
+    assert torch.allclose(ob.yaw, torch.tensor([0.3 + math.pi / 2, math.pi / 2, -1.0 + math.pi / 2]), atol=1e-6)
+    assert torch.equal(ob.label, b.label) and torch.equal(ob.box2d, b.box2d) and torch.equal(out.dontcare, s.dontcare)
+    assert out.image is s.image and out.dropped == s.dropped
+    # every point and box centre keeps its pixel
+    for a, c in ((s.points, out.points), (b.center, ob.center)):
+        uv0, d0 = project(a, s.lidar_to_image)
+        uv1, d1 = project(c, out.lidar_to_image)
+        assert torch.allclose(uv0, uv1, atol=1e-3) and torch.allclose(d0, d1, atol=1e-4)  # the homogeneous depth
+
+
+def test_transform_then_its_inverse_is_identity(hand_sample: Sample) -> None:
+    s = FovFilter()(hand_sample)
+    back = transform_sample(transform_sample(s, 0.4, 1.05), -0.4, 1 / 1.05)
+    assert torch.allclose(back.points, s.points, atol=1e-5)
+    assert torch.allclose(back.lidar_to_image, s.lidar_to_image.to(torch.float64), atol=1e-9)
+    assert torch.allclose(back.boxes.center, s.boxes.center, atol=1e-5)
+    assert torch.allclose(back.boxes.size, s.boxes.size, atol=1e-6)
+    assert torch.allclose(back.boxes.yaw, s.boxes.yaw, atol=1e-6)
+    with pytest.raises(DataError, match="hand: a global scaling needs a finite factor > 0"):
+        transform_sample(s, 0.0, -1.0)
+
+
+def test_global_stages_draw_within_their_ranges_from_the_generator(hand_sample: Sample) -> None:
+    s = FovFilter()(hand_sample)
+    rot, scale = GlobalRotation(max_angle=10.0), GlobalScaling(0.9, 1.2)
+    angles, factors = [], []
+    for seed in range(200):
+        r = rot(s, torch.Generator().manual_seed(seed))
+        assert torch.equal(r.points, rot(s, torch.Generator().manual_seed(seed)).points)  # the generator decides
+        d = torch.remainder(r.boxes.yaw[1] - s.boxes.yaw[1] + math.pi, 2 * math.pi) - math.pi
+        angles.append(math.degrees(float(d)))
+        factors.append(float(scale(s, torch.Generator().manual_seed(seed)).boxes.size[0, 0] / s.boxes.size[0, 0]))
+    assert -10.0 <= min(angles) < -8.0 and 8.0 < max(angles) <= 10.0
+    assert 0.9 <= min(factors) < 0.92 and 1.18 < max(factors) <= 1.2
+    assert GlobalRotation(p=0.0)(s, torch.Generator()) is s and GlobalScaling(p=0.0)(s, torch.Generator()) is s
+    assert GlobalRotation(max_angle=0.0)(s, torch.Generator()) is s
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_rotated_and_scaled_samples_keep_their_pixels(seed: int) -> None:
+    W, H = 1242, 375
+    base = make_sample(num_points=20000, width=W, height=H, seed=seed)
+    pts, _ = id_points(base.points[:, :3])
+    s = FovFilter()(base.replace(points=pts, lidar_to_image=rotated_projection(W, H, seed)))
+    out = Augment([GlobalRotation(45.0), GlobalScaling(0.8, 1.25)])(s, torch.Generator().manual_seed(seed))
+    assert out.points.shape[0] == s.points.shape[0] and not out.dropped.get("crop")
+    assert not torch.allclose(out.points[:, :3], s.points[:, :3], atol=0.1)  # the frame did move
+    edge = assert_same_content(s, out)
+    assert edge <= max(2, out.points.shape[0] // 200)
+
+
 def test_image_boxes_fall_back_to_projected_corners() -> None:
     P = kitti_like_projection(200, 100, f=100.0)
     # A 2 x 2 x 2 m cube 10 m ahead: near face at x = 9, corners at y, z = +-1 -> u = 100 -+ 100/9 ...
@@ -483,14 +566,16 @@ def test_image_boxes_fall_back_to_projected_corners() -> None:
 
 
 def check_reader_consistency(reader, seeds: int = 3) -> int:
-    """Every sample of ``reader``: after FovFilter + LabelCrop + HorizontalFlip, every kept point
-    projects inside the crop onto the colour it had; class boxes project inside. Returns the count."""
+    """Every sample of ``reader``: after FovFilter + LabelCrop + GlobalRotation + GlobalScaling +
+    HorizontalFlip, every kept point projects inside the crop onto the colour it had; class boxes project
+    inside. Returns the count."""
     for i in range(len(reader)):
         raw = reader[i]
         pts, _ = id_points(raw.points[:, :3])
         s = FovFilter()(raw.replace(points=pts))
         for seed in range(seeds):
-            out = Augment([LabelCrop(256, 256), HorizontalFlip(1.0)])(s, torch.Generator().manual_seed(seed))
+            stages = [LabelCrop(256, 256), GlobalRotation(22.5), GlobalScaling(0.95, 1.05), HorizontalFlip(1.0)]
+            out = Augment(stages)(s, torch.Generator().manual_seed(seed))
             name = f"{raw.info.frame_id} seed {seed}"
             assert out.image_hw == (256, 256), name
             assert out.points.shape[0] + out.dropped["crop"] + out.dropped["flip"] == s.points.shape[0], name
@@ -513,6 +598,14 @@ def test_real_kitti_frames_stay_consistent(kitti_root: Path, tmp_path: Path) -> 
             split.write_text("\n".join(ids) + "\n")
             checked += check_reader_consistency(kitti.KittiReader(kitti_root, split=str(split), subset=subset))
     assert checked > 0, f"no KITTI frames found under {kitti_root}"
+
+
+def test_real_nuscenes_samples_stay_consistent(nuscenes_root: Path) -> None:
+    """Every camera sample of the nuScenes folder under ``$RAGNO_REAL_DATA`` (the frames whose x axis is the
+    camera's viewing direction), three windows each, rotated and scaled."""
+    from ragno.data.nuscenes import NuScenesReader
+
+    assert check_reader_consistency(NuScenesReader(nuscenes_root), seeds=2) > 0
 
 
 

@@ -1,4 +1,6 @@
-"""Training augmentation (PAPER.md "Training"): label-focused crop, horizontal flip, colour jitter.
+"""Training augmentation (PAPER.md "Training"): label-focused crop, horizontal flip, colour jitter;
+and, beyond the paper, the global rotation and scaling of the LiDAR frame that OpenPCDet and
+mmdetection3d apply to every LiDAR training (``augment=global``: for few real frames).
 
 Every stage is a callable ``(Sample, torch.Generator) -> Sample`` that returns a new sample and
 takes all its randomness from the generator, so a seeded generator repeats a run exactly.
@@ -7,8 +9,10 @@ Geometry stays consistent through ``Sample.lidar_to_image`` (P): a crop with top
 (u0, v0) is a translation of the pixel frame, ``P' = T(-u0, -v0) @ P``; a horizontal flip mirrors
 the image (pixel column i -> W - 1 - i, continuous u -> W - u) and the LiDAR frame (y -> -y,
 yaw -> -yaw) and sets ``P' = F @ P @ diag(1, -1, 1, 1)`` with ``F = [[-1, 0, W], [0, 1, 0], [0, 0, 1]]``.
-Either way every kept point, projected with the sample's own matrix, lands on the same image
-content as before.
+A global rotation by ``a`` about the LiDAR z axis and a scaling by ``s`` about the LiDAR origin
+(``p -> s R(a) p``; boxes: centre likewise, size * s, yaw + a) leave the image as it is and set
+``P' = P @ [[R(a)^T / s, 0], [0, 1]]``. Either way every kept point, projected with the sample's own
+matrix, lands on the same image content as before.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ __all__ = [
     "Augment",
     "ColorJitter",
     "FovFilter",
+    "GlobalRotation",
+    "GlobalScaling",
     "HorizontalFlip",
     "LabelCrop",
     "crop_sample",
@@ -37,6 +43,7 @@ __all__ = [
     "image_boxes",
     "jitter_image",
     "label_positions",
+    "transform_sample",
 ]
 
 Stage = Callable[[Sample, torch.Generator], Sample]
@@ -194,6 +201,32 @@ def flip_sample(sample: Sample, min_depth: float = 0.1) -> Sample:
     was_in = in_image(*project(sample.points, sample.lidar_to_image), sample.image_hw, min_depth)
     now_in = in_image(*project(points, P), sample.image_hw, min_depth)
     return flipped.keep_points(~(was_in & ~now_in), "flip")
+
+
+def transform_sample(sample: Sample, angle: float, scale: float = 1.0) -> Sample:
+    """Rotate the sample's LiDAR frame by ``angle`` (rad, about z, from x towards y) and scale it by
+    ``scale`` about the origin (the sensor): points and boxes move, ``lidar_to_image`` follows, the image,
+    ``box2d`` and dontcare stay. Every point keeps its pixel, so nothing is dropped; the sensor stays at
+    the origin, so ranges scale by ``scale`` and elevation angles are kept.
+
+    Raises:
+        DataError: a scale that is not a finite positive number.
+    """
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise DataError(f"{sample.info.frame_id}: a global scaling needs a finite factor > 0, got {scale}")
+    c, s = math.cos(angle), math.sin(angle)
+    R = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64, device=sample.points.device)
+    A = torch.eye(4, dtype=torch.float64, device=sample.lidar_to_image.device)
+    A[:3, :3] = R.T.to(A.device) / scale  # P' [s R p; 1] = P [p; 1]
+    P = sample.lidar_to_image.to(torch.float64) @ A
+
+    M = (R * scale).to(sample.points.dtype)
+    points = sample.points.clone()
+    points[:, :3] = sample.points[:, :3] @ M.T
+    b = sample.boxes
+    wrapped = torch.remainder(b.yaw + angle + math.pi, 2 * math.pi) - math.pi
+    boxes = b.replace(center=b.center @ M.T.to(b.center.dtype), size=b.size * scale, yaw=wrapped.to(b.yaw.dtype))
+    return sample.replace(points=points, lidar_to_image=P, boxes=boxes)
 
 
 #: OpenCV's RGB -> grey weights (``cv2.COLOR_RGB2GRAY``).
@@ -361,6 +394,47 @@ class HorizontalFlip:
 
     def __repr__(self) -> str:
         return f"HorizontalFlip(p={self.p})"
+
+
+class GlobalRotation:
+    """Rotate the LiDAR frame about z by an angle uniform in ``[-max_angle, max_angle]`` degrees, with
+    probability ``p`` (see ``transform_sample``; OpenPCDet's ``random_world_rotation``: 22.5 degrees on
+    nuScenes, 45 on KITTI). Objects rotated out of the BEV grid leave it as at its edge."""
+
+    def __init__(self, max_angle: float = 22.5, p: float = 1.0) -> None:
+        if not 0.0 <= float(max_angle) <= 180.0:
+            raise ConfigError(f"augment option GlobalRotation.max_angle must be in [0, 180] degrees, got {max_angle}")
+        self.max_angle = float(max_angle)
+        self.p = _check_prob("GlobalRotation.p", p)
+
+    def __call__(self, sample: Sample, generator: torch.Generator) -> Sample:
+        r = torch.rand(2, generator=generator, dtype=torch.float64).tolist()
+        if r[0] >= self.p or self.max_angle == 0.0:
+            return sample
+        return transform_sample(sample, math.radians(self.max_angle * (2 * r[1] - 1)))
+
+    def __repr__(self) -> str:
+        return f"GlobalRotation(max_angle={self.max_angle}, p={self.p})"
+
+
+class GlobalScaling:
+    """Scale the LiDAR frame about the sensor by a factor uniform in ``[low, high]``, with probability
+    ``p`` (see ``transform_sample``; OpenPCDet's ``random_world_scaling``: [0.95, 1.05])."""
+
+    def __init__(self, low: float = 0.95, high: float = 1.05, p: float = 1.0) -> None:
+        if not 0.0 < float(low) <= float(high) or not math.isfinite(float(high)):
+            raise ConfigError(f"augment option GlobalScaling needs 0 < low <= high, got low={low}, high={high}")
+        self.low, self.high = float(low), float(high)
+        self.p = _check_prob("GlobalScaling.p", p)
+
+    def __call__(self, sample: Sample, generator: torch.Generator) -> Sample:
+        r = torch.rand(2, generator=generator, dtype=torch.float64).tolist()
+        if r[0] >= self.p or self.low == self.high == 1.0:
+            return sample
+        return transform_sample(sample, 0.0, self.low + (self.high - self.low) * r[1])
+
+    def __repr__(self) -> str:
+        return f"GlobalScaling(low={self.low}, high={self.high}, p={self.p})"
 
 
 def _factor(spread: float, u: float) -> float:
