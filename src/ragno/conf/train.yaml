@@ -5,6 +5,7 @@ defaults:
   - data: synthetic
   - voxel: paper
   - trim: layers
+  - sampling: none    # gt: ground-truth sampling (copy-paste) for few real frames
   - augment: default
   - backbone: resnet18_fpn
   - encoder: ndt

@@ -1,24 +1,27 @@
-"""Build the data pipeline from a composed config (groups ``data``, ``trim``, ``augment``, ``voxel``)."""
+"""Build the data pipeline from a composed config (groups ``data``, ``sampling``, ``trim``, ``augment``, ``voxel``)."""
 
 from __future__ import annotations
 
 import functools
+import logging
 import re
 from pathlib import Path
 from typing import Any
 
-from hydra.utils import instantiate
+from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from ragno.data.datamodule import RagnoDataModule
 from ragno.data.fov import FovFilter
 from ragno.data.grid import BEVGrid
+from ragno.data.gt_sampling import build_bank
 from ragno.data.kitti import is_split_file
 from ragno.data.pipeline import PipelineDataset, Reader, Stage
 from ragno.data.targets import TargetBuilder
 from ragno.data.voxelize import Voxelizer
 from ragno.errors import ConfigError
 
+log = logging.getLogger(__name__)
 
 def grid_from_config(cfg: DictConfig) -> BEVGrid:
     """The BEV grid of the ``voxel`` config node."""
@@ -80,9 +83,38 @@ def _maybe(cfg: DictConfig, key: str) -> Any:
     return instantiate(node) if node is not None else None
 
 
+def build_sampling(cfg: DictConfig) -> Stage | None:
+    """The ground-truth sampling stage of ``sampling`` (``sampling=gt``), its bank made from the training split
+    (every sample read once, through the field-of-view filter); None for ``sampling=none`` or a config without
+    the group (checkpoints written before it existed).
+
+    Raises:
+        ConfigError: ``sampling=gt`` on data without a training split.
+    """
+    node = OmegaConf.select(cfg, "sampling")
+    if node is None or not node.get("enabled", False):
+        return None
+    if "train" not in cfg.data.splits:
+        raise ConfigError(f"sampling=gt: data={cfg.data.get('name', '?')} has no training split to take objects from")
+    opts = OmegaConf.to_container(node, resolve=True)
+    opts.pop("enabled")
+    min_points = opts.pop("min_points", 5)
+    reader, fov = build_reader(cfg, "train"), FovFilter()
+    bank = build_bank((fov(reader[i]) for i in range(len(reader))), list(cfg.data.classes), min_points)
+    log.info("sampling=gt: %d objects with >= %d points in %d training samples: %s", len(bank), min_points, len(reader),
+             bank.counts())
+    if "cam" in str(cfg.get("preset", "")).lower():
+        log.warning("sampling=gt with an image model (%s): the pasted objects have LiDAR points but no image content",
+                    cfg.get("preset"))
+    return get_object(opts.pop("_target_"))(bank=bank, **opts)  # not instantiate: it would make the bank a config
+
+
 def train_stages(cfg: DictConfig) -> list[Stage]:
-    """Field of view, training trim, augmentation (those configured)."""
+    """Field of view, ground-truth sampling, training trim, augmentation (those configured)."""
     stages: list[Stage] = [FovFilter()]
+    sampling = build_sampling(cfg)
+    if sampling is not None:
+        stages.append(sampling)
     for key in ("trim", "augment"):
         stage = _maybe(cfg, key)
         if stage is not None:
