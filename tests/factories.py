@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -297,3 +298,8 @@ class Kill(L.Callback):
     def on_train_batch_end(self, trainer, *args) -> None:
         if trainer.global_step >= self.at:
             raise RuntimeError("killed")
+
+
+def group_rows(out: Path, group: str) -> list[dict]:
+    """The rows of every run and seed that a ``ragno study`` evaluation group scored (``<out>/evals/<group>/<run>/seed<k>``)."""
+    return [r for f in sorted((out / "evals" / group).glob("*/seed*/eval.json")) for r in json.loads(f.read_text())["rows"]]

@@ -12,17 +12,17 @@ from omegaconf import OmegaConf
 
 import ragno
 from ragno.data.augment import (
-    GlobalRotation,
-    GlobalScaling,
-    transform_sample,
     Augment,
     ColorJitter,
+    GlobalRotation,
+    GlobalScaling,
     HorizontalFlip,
     LabelCrop,
     crop_sample,
     flip_sample,
     image_boxes,
     jitter_image,
+    transform_sample,
 )
 from ragno.data.fov import FovFilter
 from ragno.errors import ConfigError, DataError

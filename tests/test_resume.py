@@ -19,6 +19,8 @@ import pytest
 import torch
 from conftest import tiny_data_overrides
 
+from factories import group_rows
+
 FRAMES = 16  # 8 train frames: 4 steps of 2 per epoch
 STEPS_PER_EPOCH = 4
 EPOCHS = 3
@@ -176,8 +178,8 @@ def test_a_study_killed_during_a_training_and_rerun_reports_the_same_numbers(tmp
         got = json.loads((out / "runs" / name / "seed0" / "metrics.json").read_text())
         assert got == json.loads((ref / "runs" / name / "seed0" / "metrics.json").read_text()), name
     for group in ("presets", "transfer"):
-        rows = json.loads((out / "evals" / group / "eval.json").read_text())["rows"]
-        ref_rows = json.loads((ref / "evals" / group / "eval.json").read_text())["rows"]
+        rows = group_rows(out, group)
+        ref_rows = group_rows(ref, group)
         strip = lambda rs: [{k: v for k, v in r.items() if k != "checkpoint"} for r in rs]  # noqa: E731
         assert strip(rows) == strip(ref_rows) and len(rows) > 0, group
 

@@ -15,6 +15,8 @@ from ragno.cli import main
 from ragno.errors import ConfigError, DataError
 from ragno.tasks.study import aggregate, findings, findings_table, judge, markdown_table, plan
 
+from factories import group_rows
+
 
 def _cfg(*overrides: str):
     with initialize_config_module("ragno.conf", version_base="1.3"):
@@ -35,11 +37,20 @@ def test_paper_study_plan_has_every_preset_ablation_and_evaluation_over_seeds(tm
         assert not [a for a in s.args[s.args.index(f"seed={name[-1]}") + 1:] if a.startswith("seed=")]
     assert "merge=max" in trains["cam_few_merge_max/seed1"].args and "label_crop=true" in trains["3d_all_crop/seed2"].args
     evals = {s.name: s for s in steps if s.kind == "eval"}
-    assert set(evals) == {"presets+merge+trim+fusion", "crop", "transfer"}  # one eval per data and options: each model scored once
-    ckpts = evals["presets+merge+trim+fusion"].args[1]
-    assert ckpts.count("last.ckpt") == 33 and all(f"cam_few/seed{k}/checkpoints" in ckpts for k in (0, 1, 2))
-    assert "data=nuscenes" in evals["transfer"].args and "eval.topk=40" in evals["transfer"].args
-    assert evals["transfer"].args[1].count("last.ckpt") == 24
+    groups = {n.split("/")[0] for n in evals}
+    assert groups == {"presets+merge+trim+fusion", "crop", "transfer"}  # one group per data and options: each model scored once in it
+    by_group = {g: sorted(n.split("/", 1)[1] for n in evals if n.split("/")[0] == g) for g in groups}
+    assert len(by_group["presets+merge+trim+fusion"]) == 33 and len(by_group["transfer"]) == 24
+    assert {f"cam_few/seed{k}" for k in (0, 1, 2)} <= set(by_group["transfer"])
+    ev = evals["transfer/cam_few/seed1"]
+    assert ev.args[1] == f"ckpt={tmp_path.resolve() / 'runs' / 'cam_few' / 'seed1' / 'checkpoints' / 'last.ckpt'}"
+    assert "data=nuscenes" in ev.args and "eval.topk=40" in ev.args
+    assert ev.out == tmp_path.resolve() / "evals" / "transfer" / "cam_few" / "seed1"
+    # each training is scored right after it: a study folder without its checkpoints loses nothing scored
+    names = [s.name for s in steps]
+    i = names.index("cam_few/seed1")
+    assert {n.split("/")[0] for n in names[i + 1:i + 4]} == {"presets+merge+trim+fusion", "transfer"} | {names[i + 3].split("/")[0]}
+    assert names[i + 1:i + 3] == ["presets+merge+trim+fusion/cam_few/seed1", "transfer/cam_few/seed1"]
     assert steps[0].kind == "synth" and "format=nuscenes" in steps[0].args and "sensor=hdl32" in steps[0].args
     assert not any(s.done() for s in steps)
     one = plan(_cfg(f"out={tmp_path}", "study.real.root=null", "study.seeds=[4]"))
@@ -57,7 +68,7 @@ def test_paper_scale_study_on_real_datasets_plans_the_same_runs(tmp_path: Path) 
     for s in (s for s in steps if s.kind == "train"):
         assert "data=kitti" in s.args and f"data.root={tmp_path / 'kitti'}" in s.args and "scale=paper" in s.args
         assert not any("synthetic" in a for a in s.args)
-    transfer = next(s for s in steps if s.name == "transfer")
+    transfer = next(s for s in steps if s.name == "transfer/cam_few/seed0")
     assert "data=nuscenes" in transfer.args and f"data.root={tmp_path / 'nus'}" in transfer.args
     with pytest.raises(DataError, match="study.transfer.root=.*no such folder"):
         plan(_cfg("study=paper", "study.kitti=/k", f"study.nuscenes={tmp_path / 'missing'}", f"out={tmp_path / 'o'}"))
@@ -87,6 +98,45 @@ def test_real_fit_steps_only_where_the_real_folder_is(tmp_path: Path) -> None:
         assert "data.splits.train=trainval" in s.args and "data.splits.val=trainval" in s.args
     assert "augment=none" in fit.args and "model=cam3d_all" in fit.args and "viz=true" in pr.args
     assert f"ckpt={fit.out / 'checkpoints' / 'last.ckpt'}" in ev.args and not ev.done()
+
+
+def _touch(p: Path, text: str = "{}") -> None:
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text)
+
+
+def test_a_study_without_its_checkpoints_retrains_only_what_a_pending_step_needs(tmp_path: Path) -> None:
+    """study=real's chain sim -> fine-tuned, on files alone: a finished run whose checkpoint is gone is done once its
+    evaluations and the runs started from it are; else it is trained again (the fine-tuning needs its weights)."""
+    cfg = _cfg("study=real", f"out={tmp_path}", f"study.scene={tmp_path / 'scene'}", "study.seeds=[0]")
+    runs, ev = tmp_path / "runs", tmp_path / "evals"
+
+    def steps() -> dict[str, object]:
+        return {s.name: s for s in plan(cfg)}
+
+    st = steps()
+    assert not st["3d_few_sim/seed0"].done() and not st["zero_shot/3d_few_sim/seed0"].done()
+    _touch(runs / "3d_few_sim" / "seed0" / "metrics.json")
+    _touch(runs / "3d_few_sim" / "seed0" / "checkpoints" / "last.ckpt")
+    time.sleep(0.01)
+    st = steps()
+    assert st["3d_few_sim/seed0"].done() and not st["zero_shot/3d_few_sim/seed0"].done()
+    _touch(ev / "zero_shot" / "3d_few_sim" / "seed0" / "eval.json")
+    assert steps()["zero_shot/3d_few_sim/seed0"].done()
+    (runs / "3d_few_sim" / "seed0" / "checkpoints" / "last.ckpt").unlink()  # the checkpoint gone, the fine-tuning not done:
+    st = steps()
+    assert not st["3d_few_sim/seed0"].done() and st["zero_shot/3d_few_sim/seed0"].done()  # train again, the score stays
+    for f in ("metrics.json", "checkpoints/last.ckpt"):
+        _touch(runs / "3d_few_ft" / "seed0" / f)
+    time.sleep(0.01)
+    _touch(ev / "real_only+fine_tuned" / "3d_few_ft" / "seed0" / "eval.json")
+    st = steps()
+    assert st["3d_few_sim/seed0"].done() and st["3d_few_ft/seed0"].done()  # nothing needs the simulated weights now
+    (runs / "3d_few_ft" / "seed0" / "checkpoints" / "last.ckpt").unlink()
+    assert steps()["3d_few_ft/seed0"].done() and steps()["real_only+fine_tuned/3d_few_ft/seed0"].done()
+    (ev / "real_only+fine_tuned" / "3d_few_ft" / "seed0" / "eval.json").unlink()  # a score lost: both trained again
+    st = steps()
+    assert not st["3d_few_ft/seed0"].done() and not st["3d_few_sim/seed0"].done()
 
 
 def _row(model: str, layers: int, m: float, seed: int = 0, ped: float = 0.0) -> dict:
@@ -156,8 +206,8 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     args = ["study", "study=tiny", f"out={out}", f"report={report}", f"study.real.root={real if real else 'null'}"]
     assert main(args) == 0
     text = (report / "README.md").read_text()
-    ev = json.loads((out / "evals" / "presets" / "eval.json").read_text())
-    assert len(ev["rows"]) == 8  # 2 models x 2 seeds x 2 layer counts, scored in one ragno eval
+    rows = group_rows(out, "presets")
+    assert len(rows) == 8  # 2 models x 2 seeds x 2 layer counts, each model scored once
     per_seed = json.loads((report / "study.json").read_text())["per_seed"]["presets"]
     assert sorted((r["run"], r["seed"], r["layers"]) for r in per_seed) == sorted(
         (run, k, L) for run in ("3d_all", "cam_few") for k in (0, 1) for L in (64, 16))
@@ -171,10 +221,11 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     cam = [json.loads((out / "runs" / "cam_few" / f"seed{k}" / "metrics.json").read_text())["metrics"]["val/mAP"] for k in (0, 1)]
     assert "| cam_few | Cam_few | rpn | 0.125 | 0.5 | 8 | 1 | 0.003 | one_cycle | 4 | 3 / 3 | 0, 1 | " in text
     assert f"{100 * sum(cam) / 2:.1f} ± {100 * abs(cam[0] - cam[1]) / 2 ** 0.5:.1f}" in text
-    transfer = json.loads((out / "evals" / "transfer" / "eval.json").read_text())
+    transfer = json.loads((out / "evals" / "transfer" / "cam_few" / "seed0" / "eval.json").read_text())
     assert transfer["data"] == "nuscenes" and transfer["camera_rows"] and "Per camera:" in text
     times = json.loads((out / "times.json").read_text())
-    steps = {"synth/transfer data", "eval/presets", "eval/transfer", *(f"train/{r}/seed{k}" for r in ("cam_few", "3d_all") for k in (0, 1))}
+    steps = {"synth/transfer data", *(f"{kind}/{r}/seed{k}" for kind in ("train", "eval/presets", "eval/transfer")
+                                      for r in ("cam_few", "3d_all") for k in (0, 1))}
     if real is not None and (real / "kitti" / "training").is_dir():
         assert set(times) == steps | {"train/real fit", "eval/real eval", "predict/real predict"}
         listing = real / "kitti" / "ImageSets" / "trainval.txt"
@@ -195,6 +246,16 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     assert main(args) == 0
     assert time.perf_counter() - start < 30  # nothing redone
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes
+    # Carried to another machine without its checkpoints (what a commit of the study folder keeps): nothing
+    # retrained, the same report.
+    for p in mtimes:
+        p.unlink()
+    before = (report / "README.md").read_text()
+    start = time.perf_counter()
+    assert main(args) == 0
+    assert time.perf_counter() - start < 30 and not any(p.exists() for p in mtimes)
+    strip = lambda t: [line for line in t.splitlines() if "ragno " not in line and "minutes" not in line]  # noqa: E731
+    assert strip((report / "README.md").read_text()) == strip(before)
 
 
 def test_real_study_plan_trains_three_ways_and_fine_tunes_from_the_same_seed(tmp_path: Path) -> None:
@@ -213,9 +274,10 @@ def test_real_study_plan_trains_three_ways_and_fine_tunes_from_the_same_seed(tmp
     names = [s.name for s in steps]
     assert names.index("3d_few_sim/seed1") < names.index("3d_few_ft/seed1")  # the pretraining comes first
     evals = {s.name: s for s in steps if s.kind == "eval"}
-    assert set(evals) == {"zero_shot", "real_only+fine_tuned"}  # the same data and options: one ragno eval
-    assert "data.splits.val=[scene-0523:30-39]" in evals["real_only+fine_tuned"].args
-    assert not any(a.startswith("data.splits") for a in evals["zero_shot"].args)  # all 40 keyframes
+    assert {n.split("/")[0] for n in evals} == {"zero_shot", "real_only+fine_tuned"}  # the same data and options: one group
+    assert "data.splits.val=[scene-0523:30-39]" in evals["real_only+fine_tuned/3d_few_ft/seed2"].args
+    assert not any(a.startswith("data.splits") for a in evals["zero_shot/3d_few_sim/seed0"].args)  # all 40 keyframes
+    assert len(evals) == 6 * 3 * 3
     assert not any(s.kind == "synth" for s in steps)  # no transfer set
 
 

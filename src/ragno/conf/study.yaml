@@ -3,9 +3,11 @@
 #   ragno study study.seeds=[0]          (one seed of every run)
 #   ragno study out=outputs/study report=docs/results   (the defaults)
 #   ragno study study=tiny out=/tmp/s    (a seconds-long run of the same machinery, for tests)
-# Resumable: every finished training (runs/<name>/seed<k>/metrics.json) and evaluation (evals/<name>/eval.json,
-# newer than its checkpoints) is kept and skipped by a rerun; a killed training continues from its
-# last checkpoint. Each step runs as its own `ragno` process; its output goes to a log beside it.
+# Resumable: every finished training (runs/<name>/seed<k>/metrics.json) and evaluation
+# (evals/<group>/<name>/seed<k>/eval.json, newer than its checkpoint) is kept and skipped by a rerun; a killed
+# training continues from its last checkpoint; a folder without its checkpoints (studies/.gitignore) goes on
+# where it stopped, training again only what a pending step needs. Each step runs as its own `ragno` process;
+# its output goes to a log beside it.
 defaults:
   - study: paper_cpu
   - override hydra/job_logging: stdout   # no study.log in the current folder (each step logs beside its output)

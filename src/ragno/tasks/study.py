@@ -7,9 +7,11 @@ Steps (``conf/study/<name>.yaml`` defines the runs and evaluations):
 2. one ``ragno train`` per run and seed (``study.seeds``, e.g. ``[0, 1, 2]``) into
    ``<out>/runs/<name>/seed<k>`` (``ckpt_path=last``: a killed run goes on from its last checkpoint);
    done when its ``metrics.json`` exists;
-3. one ``ragno eval`` per group of evaluations with the same data and options (``presets+merge+...``:
-   each model of each seed scored once) into ``<out>/evals/<group>``; done when its ``eval.json`` is
-   newer than every checkpoint it compares;
+3. right after each training, one ``ragno eval`` of its checkpoint per evaluation group that holds the run
+   (the evaluations with the same data and options form a group, ``presets+merge+...``: each model is scored
+   once) into ``<out>/evals/<group>/<run>/seed<k>``; done when its ``eval.json`` is newer than the checkpoint
+   or the checkpoint is gone. A training whose checkpoint is gone counts as done once its evaluations and the
+   runs started from it are: a study folder committed without its ``*.ckpt`` continues on another machine;
 4. the real-KITTI fit (``study.real``, when its folder exists): one training on those frames alone,
    its evaluation on the same frames and ``ragno predict viz=true`` pictures of them, under ``<out>/real``;
 5. the report: ``<report>/README.md`` with every evaluation's table (mean ± std over the seeds, n), its
@@ -34,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.data.io import write_text_atomic
 from ragno.errors import ConfigError, DataError
 from ragno.runtime.console import wide_console
-from ragno.tasks.steps import Step, fmt, hydra_list, mean_std, mtime, run_steps, str_list
+from ragno.tasks.steps import Step, fmt, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
 
 
@@ -91,38 +93,69 @@ def plan(cfg: DictConfig) -> list[Step]:
 
     runs = run_specs(cfg)
     seeds = seeds_of(cfg)
+    groups = {name: (ev_runs, _eval_where(cfg, name, ev, data, nus, t)) for name, (ev_runs, ev) in eval_groups(cfg).items()}
+    needs: dict[tuple[str, int], list[Step]] = {}  # what needs a run's checkpoint: its evaluations, the runs started from it
     for seed in seeds:  # every run of one seed before the next seed: a study stopped early has whole seeds
         for name, spec in runs.items():
             d = run_dir(out, name, seed)
             init = [f"init={run_dir(out, spec.init, seed)}"] if spec.init else []
-            steps.append(Step(
+            train = Step(
                 f"{name}/seed{seed}", "train",
                 ["train", *(spec.data if spec.data is not None else data), *str_list(s.train), *spec.overrides, *init,
                  f"seed={seed}", f"hydra.run.dir={d}", "ckpt_path=last", "trainer.enable_progress_bar=false"],
-                d, (lambda d=d: (d / "metrics.json").is_file()),
-            ))
-
-    for name, (ev_runs, ev) in eval_groups(cfg).items():
-        ckpts = [_last_ckpt(out, r, k) for r in ev_runs for k in seeds]
-        d = out / "evals" / name
-        if ev.get("transfer"):
-            if nus is None:
-                raise ConfigError(f"study.evals.{name}: transfer=true but the study has no transfer set (study.transfer)")
-            where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
-        elif ev.get("data") is not None:
-            where = [str(v) for v in ev["data"]]
-        else:
-            where = data
-        steps.append(Step(
-            name, "eval",
-            ["eval", f"ckpt={hydra_list(ckpts)}", *where, *map(str, ev.get("overrides", [])), f"hydra.run.dir={d}"],
-            d, (lambda d=d, ckpts=ckpts: mtime(d / "eval.json") != math.inf and mtime(d / "eval.json") > max(map(mtime, ckpts))),
-        ))
+                d, (lambda key=(name, seed): _trained(out, key, needs)),
+            )
+            steps.append(train)
+            if spec.init:
+                needs.setdefault((spec.init, seed), []).append(train)
+            for group, (ev_runs, where) in groups.items():  # scored right after training: its checkpoint can go
+                if name not in ev_runs:
+                    continue
+                ckpt, e = _last_ckpt(out, name, seed), eval_dir(out, group, name, seed)
+                ev_step = Step(f"{group}/{name}/seed{seed}", "eval", ["eval", f"ckpt={ckpt}", *where, f"hydra.run.dir={e}"], e,
+                               (lambda e=e, ckpt=ckpt: _evaluated(e, ckpt)))
+                needs.setdefault((name, seed), []).append(ev_step)
+                steps.append(ev_step)
     steps += real_steps(cfg, out)
     for st in steps:
         st.log = st.out.parent / f"{st.out.name}.log" if st.kind != "synth" else out / "data" / "nuscenes.log"
     return steps
 
+
+
+def eval_dir(out: Path, group: str, run: str, seed: int) -> Path:
+    """The folder of evaluation group ``group``'s scores of study run ``run`` (seed ``seed``)."""
+    return out / "evals" / group / run / f"seed{seed}"
+
+
+def _evaluated(e: Path, ckpt: Path) -> bool:
+    """An evaluation is done when its ``eval.json`` exists and is newer than the checkpoint it scored (or that
+    checkpoint is gone: a study carried to another machine without its checkpoints keeps its scores)."""
+    f = e / "eval.json"
+    return f.is_file() and (not ckpt.exists() or mtime(f) > mtime(ckpt))
+
+
+def _trained(out: Path, key: tuple[str, int], needs: dict[tuple[str, int], list[Step]]) -> bool:
+    """A training is done when its ``metrics.json`` exists and either its checkpoint is there or nothing still
+    needs it (its evaluations and the runs started from it are done): a study's folder without checkpoints
+    (``*.ckpt`` left out of a copy or a commit) resumes where it stopped and retrains only what a pending step needs."""
+    d = run_dir(out, *key)
+    if not (d / "metrics.json").is_file():
+        return False
+    return _last_ckpt(out, *key).is_file() or all(st.done() for st in needs.get(key, []))
+
+
+def _eval_where(cfg: DictConfig, name: str, ev: dict, data: list[str], nus: Path | None, t: Any) -> list[str]:
+    """The data and options of evaluation group ``name``."""
+    if ev.get("transfer"):
+        if nus is None:
+            raise ConfigError(f"study.evals.{name}: transfer=true but the study has no transfer set (study.transfer)")
+        where = ["data=nuscenes", f"data.root={nus}", *map(str, t.get("data", []) or [])]
+    elif ev.get("data") is not None:
+        where = [str(v) for v in ev["data"]]
+    else:
+        where = list(data)
+    return [*where, *map(str, ev.get("overrides", []))]
 
 
 @dataclass(frozen=True)
@@ -179,43 +212,44 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
 
 
 def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Path, DictConfig]) -> dict | None:
-    """Evaluation ``name``'s part of its group's eval.json: its runs' rows (and camera rows) of every seed,
-    each with ``run``, ``seed`` and ``model`` (the name a ``ragno eval`` of those runs alone gives them, the
-    same for every seed); None before the group has run. ``configs`` caches each checkpoint's training
-    config across the evaluations of one report."""
-    import torch
+    """Evaluation ``name``'s rows (and camera rows) of every run and seed scored so far, from the ``eval.json`` of
+    each (run, seed) of its group, each row with ``run``, ``seed`` and ``model`` (the name a ``ragno eval`` of those
+    runs alone gives them, the same for every seed); None before any is scored. ``configs`` caches each run's
+    training config (its ``.hydra/config.yaml``: no checkpoint is read) across the evaluations of one report."""
+    from ragno.compose.inference import TrainedModel, model_names
 
-    from ragno.compose.inference import TrainedModel, checkpoint_config, model_names
-
-    step = next((st for st in steps if st.kind == "eval" and name in st.name.split("+")), None)
-    f = step.out / "eval.json" if step is not None else None
-    if f is None or not f.is_file():
+    step = next((st for st in steps if st.kind == "eval" and name in st.name.split("/")[0].split("+")), None)
+    if step is None:
         return None
-    ev = json.loads(f.read_text())
+    group = step.name.split("/")[0]
     out = Path(str(cfg.out)).expanduser().resolve()
     seeds = seeds_of(cfg)
     runs = list(cfg.study.evals[name].runs)
+    scored = {(r, k): eval_dir(out, group, r, k) / "eval.json" for r in runs for k in seeds}
+    scored = {key: f for key, f in scored.items() if f.is_file()}
+    if not scored:
+        return None
     models = []
-    for r in runs:  # the first seed's configs only: names come from the choices, no network is built
-        p = _last_ckpt(out, r, seeds[0])
-        if p not in configs:
-            configs[p] = checkpoint_config(torch.load(p, map_location="cpu", weights_only=False), p)
-        conf = configs[p]
-        models.append(TrainedModel(module=None, cfg=conf, path=p, name=str(conf.get("preset", p.stem))))
+    for r in runs:  # one seed's config per run: names come from the choices, no network is built
+        conf_file = next((run_dir(out, r, k) / ".hydra" / "config.yaml" for k in seeds
+                          if (run_dir(out, r, k) / ".hydra" / "config.yaml").is_file()), None)
+        if conf_file is None:
+            continue
+        if conf_file not in configs:
+            configs[conf_file] = OmegaConf.load(conf_file)
+        conf = configs[conf_file]
+        models.append((r, TrainedModel(module=None, cfg=conf, path=_last_ckpt(out, r, seeds[0]), name=str(conf.get("preset", r)))))
     # Names from the runs' own overrides, not the seed; runs that no component choice tells apart (3d_all and
-    # 3d_all_crop: label_crop) by the study's run name, not the seed directory.
-    names = dict(zip(runs, model_names(models, runs)))
-    which = {str(_last_ckpt(out, r, k).resolve()): (r, k) for r in runs for k in seeds}
-
-    def cut(rows: Sequence[dict]) -> list[dict]:
-        keep = []
-        for row in rows:
-            key = which.get(str(Path(row["checkpoint"]).resolve()))
-            if key is not None:
-                keep.append({**row, "run": key[0], "seed": key[1], "model": names[key[0]]})
-        return keep
-
-    return {**ev, "rows": cut(ev["rows"]), "camera_rows": cut(ev.get("camera_rows", [])), "seeds": seeds}
+    # 3d_all_crop: label_crop) by the study's run name.
+    names = dict(zip([r for r, _ in models], model_names([m for _, m in models], [r for r, _ in models])))
+    rows, camera_rows, head = [], [], None
+    for (r, k), f in sorted(scored.items(), key=lambda kv: (runs.index(kv[0][0]), kv[0][1])):
+        ev = json.loads(f.read_text())
+        head = head or ev
+        tag = {"run": r, "seed": k, "model": names.get(r, r)}
+        rows += [{**row, **tag} for row in ev["rows"]]
+        camera_rows += [{**row, **tag} for row in ev.get("camera_rows", [])]
+    return {**head, "rows": rows, "camera_rows": camera_rows, "seeds": seeds}
 
 
 def aggregate(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> list[dict]:
@@ -267,17 +301,19 @@ def real_steps(cfg: DictConfig, out: Path) -> list[Step]:
         split = str(listing)
     data = ["data=kitti", f"data.root={root}", f"data.splits.train={split}", f"data.splits.val={split}", *str_list(r.get("data"))]
 
-    def newer(f: Path) -> Callable[[], bool]:
-        return lambda: mtime(f) != math.inf and mtime(f) > mtime(ckpt)
+    def newer(f: Path) -> Callable[[], bool]:  # as _evaluated: a checkpoint that is gone leaves the output standing
+        return lambda: f.is_file() and (not ckpt.exists() or mtime(f) > mtime(ckpt))
 
     ev, pr = base / "eval", base / "predict"
+    after = [newer(ev / "eval.json"), newer(pr / "predictions" / "val.json")]
     return [
         Step("real fit", "train", ["train", *data, *str_list(r.train), f"hydra.run.dir={run_dir}", "ckpt_path=last",
-                                   "trainer.enable_progress_bar=false"], run_dir, lambda: (run_dir / "metrics.json").is_file()),
+                                   "trainer.enable_progress_bar=false"], run_dir,
+             lambda: (run_dir / "metrics.json").is_file() and (ckpt.is_file() or all(d() for d in after))),
         Step("real eval", "eval", ["eval", f"ckpt={ckpt}", *data, "split=val", *str_list(r.get("eval")), f"hydra.run.dir={ev}"],
-             ev, newer(ev / "eval.json")),
+             ev, after[0]),
         Step("real predict", "predict", ["predict", f"ckpt={ckpt}", *data, "split=val", "viz=true", *str_list(r.get("predict")),
-                                         f"hydra.run.dir={pr}"], pr, newer(pr / "predictions" / "val.json")),
+                                         f"hydra.run.dir={pr}"], pr, after[1]),
     ]
 
 

@@ -4,7 +4,8 @@
 #       scored on all 40 real keyframes;
 #   (b) real only: trained on real keyframes 0-29, scored on keyframes 30-39;
 #   (c) fine-tuned: (a)'s network of the same seed (init=), trained on keyframes 0-29, scored on 30-39.
-#   RAGNO_REAL_DATA=../shared/data ragno study study=real out=outputs/real report=docs/results/real
+#   RAGNO_REAL_DATA=../shared/data ragno study study=real out=studies/real report=docs/results/real_study
+# (studies/real is committed without its checkpoints, so the study goes on across machines: docs/study.md)
 name: real
 scene: ${oc.env:RAGNO_REAL_DATA,../shared/data}/nuscenes-0523   # a folder holding nuscenes-0523/
 # The simulated pretraining set (every run's data unless the run names its own).
@@ -21,25 +22,25 @@ all_keyframes: &all_keyframes [data=nuscenes, "data.root=${study.scene}"]
 # of the CPU scale's peak learning rate (provisional: section 3).
 real_epochs: &real_epochs trainer.max_epochs=24
 finetune: &finetune optim.lr=1.0e-3
-runs:
+runs:  # each preset's fine-tuning right after its pretraining: a session that stops between them loses no weights it needs
   pp_all_sim: [model=pp_all]
-  pp_few_sim: [model=pp_few]
-  3d_all_sim: [model=3d_all]
-  3d_few_sim: [model=3d_few]
-  cam3d_few_sim: [model=cam3d_few]
-  cam_few_sim: [model=cam_few]
-  pp_all_real: {overrides: [*real_epochs, model=pp_all], data: *real_split}
-  pp_few_real: {overrides: [*real_epochs, model=pp_few], data: *real_split}
-  3d_all_real: {overrides: [*real_epochs, model=3d_all], data: *real_split}
-  3d_few_real: {overrides: [*real_epochs, model=3d_few], data: *real_split}
-  cam3d_few_real: {overrides: [*real_epochs, model=cam3d_few], data: *real_split}
-  cam_few_real: {overrides: [*real_epochs, model=cam_few], data: *real_split}
   pp_all_ft: {overrides: [*real_epochs, *finetune, model=pp_all], data: *real_split, init: pp_all_sim}
+  pp_all_real: {overrides: [*real_epochs, model=pp_all], data: *real_split}
+  pp_few_sim: [model=pp_few]
   pp_few_ft: {overrides: [*real_epochs, *finetune, model=pp_few], data: *real_split, init: pp_few_sim}
+  pp_few_real: {overrides: [*real_epochs, model=pp_few], data: *real_split}
+  3d_all_sim: [model=3d_all]
   3d_all_ft: {overrides: [*real_epochs, *finetune, model=3d_all], data: *real_split, init: 3d_all_sim}
+  3d_all_real: {overrides: [*real_epochs, model=3d_all], data: *real_split}
+  3d_few_sim: [model=3d_few]
   3d_few_ft: {overrides: [*real_epochs, *finetune, model=3d_few], data: *real_split, init: 3d_few_sim}
+  3d_few_real: {overrides: [*real_epochs, model=3d_few], data: *real_split}
+  cam3d_few_sim: [model=cam3d_few]
   cam3d_few_ft: {overrides: [*real_epochs, *finetune, model=cam3d_few], data: *real_split, init: cam3d_few_sim}
+  cam3d_few_real: {overrides: [*real_epochs, model=cam3d_few], data: *real_split}
+  cam_few_sim: [model=cam_few]
   cam_few_ft: {overrides: [*real_epochs, *finetune, model=cam_few], data: *real_split, init: cam_few_sim}
+  cam_few_real: {overrides: [*real_epochs, model=cam_few], data: *real_split}
 evals:
   zero_shot:
     title: "(a) Zero-shot: trained on simulation only, all 40 real keyframes (top 40)"
