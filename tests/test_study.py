@@ -301,3 +301,13 @@ def test_comparisons_judge_named_run_differences_over_seeds() -> None:
     flipped = comparisons(_cfg("study=tiny", "+study.compare={ft:{a:[x_real],b:[x_ft],layers:[8],key:Car}}"), {"real": {"rows": rows}})
     assert flipped[0]["verdict"] == "does not hold"
     assert comparisons(_cfg("study=tiny", "+study.compare={ft:{a:[x_ft],b:[x_real],layers:[4],key:Car}}"), {"real": {"rows": rows}}) == []
+
+
+def test_report_only_runs_nothing_and_reports_what_is_done(tmp_path: Path, capsys) -> None:
+    out, report = tmp_path / "study", tmp_path / "report"
+    args = ["study", "study=tiny", f"out={out}", f"report={report}", "study.real.root=null", "report_only=true"]
+    assert main(args) == 0
+    assert not (out / "runs").exists() and not (out / "data").exists()  # nothing trained, nothing simulated
+    text = (report / "README.md").read_text()
+    assert "- (no evaluation yet)" in text
+    assert "report only; 0 of " in capsys.readouterr().out

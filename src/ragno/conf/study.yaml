@@ -17,6 +17,7 @@ defaults:
 out: outputs/study   # runs/, evals/, data/ and logs go here
 report: docs/results # the report (README.md + figures); null = <out>/report
 force: false         # rerun finished steps too
+report_only: false   # true: run nothing, write the report of what is done so far (a study that goes on elsewhere)
 
 hydra:
   run:

@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from ragno.data.io import write_text_atomic
 from ragno.errors import ConfigError, DataError
 from ragno.runtime.console import wide_console
-from ragno.tasks.steps import Step, fmt, mean_std, mtime, run_steps, str_list
+from ragno.tasks.steps import TIMES, Step, fmt, mean_std, mtime, run_steps, str_list
 from ragno.tasks.train import write_json
 
 
@@ -327,7 +327,13 @@ def run(cfg: DictConfig) -> Path:
     out = Path(str(cfg.out)).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     steps = plan(cfg)
-    times = run_steps(steps, out, bool(cfg.force))
+    if cfg.get("report_only", False):  # the report of what is done, nothing run
+        times = json.loads((out / TIMES).read_text()) if (out / TIMES).is_file() else {}
+        pending = [st for st in steps if not st.done()]
+        wide_console().print(f"study {cfg.study.name}: report only; {len(steps) - len(pending)} of {len(steps)} steps done"
+                             + (f", next: {pending[0].kind} {pending[0].name}" if pending else ""))
+    else:
+        times = run_steps(steps, out, bool(cfg.force))
     console = wide_console()
     report = Path(str(cfg.report)).expanduser() if cfg.report else out / "report"
     path = write_report(cfg, steps, times, report)
