@@ -222,7 +222,7 @@ def test_tiny_study_end_to_end_and_resumed(tmp_path: Path) -> None:
     assert "| cam_few | Cam_few | rpn | 0.125 | 0.5 | 8 | 1 | 0.003 | one_cycle | 4 | 3 / 3 | 0, 1 | " in text
     assert f"{100 * sum(cam) / 2:.1f} ± {100 * abs(cam[0] - cam[1]) / 2 ** 0.5:.1f}" in text
     transfer = json.loads((out / "evals" / "transfer" / "cam_few" / "seed0" / "eval.json").read_text())
-    assert transfer["data"] == "nuscenes" and transfer["camera_rows"] and "Per camera:" in text
+    assert transfer["data"] == "nuscenes" and transfer["camera_rows"] and "Per camera" in text
     times = json.loads((out / "times.json").read_text())
     steps = {"synth/transfer data", *(f"{kind}/{r}/seed{k}" for kind in ("train", "eval/presets", "eval/transfer")
                                       for r in ("cam_few", "3d_all") for k in (0, 1))}

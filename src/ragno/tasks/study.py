@@ -722,9 +722,11 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
         parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`, mean ± std over "
                   f"the seeds {ev['seeds']}:", ""]
         parts += [markdown_table(rows, ev["classes"]), ""]
-        if ev.get("camera_rows"):
-            cams = aggregate(ev["camera_rows"], ev["classes"], by="camera")
-            parts += ["Per camera:", "", markdown_table(cams, ev["classes"], by="camera"), ""]
+        if ev.get("camera_rows"):  # at the most layers scored (null = unaltered): n counts seeds, not layer counts
+            top = max((r["layers"] for r in ev["camera_rows"]), key=lambda v: math.inf if v is None else v)
+            cams = aggregate([r for r in ev["camera_rows"] if r["layers"] == top], ev["classes"], by="camera")
+            at = "" if top is None else f", at {top} test layers"
+            parts += [f"Per camera{at}:", "", markdown_table(cams, ev["classes"], by="camera"), ""]
         fig, bands = figure_with_bands(rows, ev["classes"])
         if fig:
             ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}", bands=bands)
