@@ -271,6 +271,12 @@ def test_real_study_plan_trains_three_ways_and_fine_tunes_from_the_same_seed(tmp
         assert "data.splits.train=[scene-0523:0-29]" in args and "data.splits.val=[scene-0523:30-39]" in args
         assert "scale=cpu" in args and "seed=1" in args
     assert f"init={tmp_path / 'runs' / '3d_few_sim' / 'seed1'}" in ft and not any(a.startswith("init=") for a in real)
+    # the augmentations valid for each preset on few real frames: ground-truth sampling for the LiDAR-only ones
+    for args in (real, ft, train["pp_all_real/seed0"].args):
+        assert "augment=global" in args and "sampling=gt" in args
+    cam = train["cam_few_ft/seed2"].args
+    assert "augment=global" in cam and not any(a.startswith("sampling=") for a in cam)
+    assert not any(a.startswith(("augment=", "sampling=")) for a in sim)
     names = [s.name for s in steps]
     assert names.index("3d_few_sim/seed1") < names.index("3d_few_ft/seed1")  # the pretraining comes first
     evals = {s.name: s for s in steps if s.kind == "eval"}

@@ -22,25 +22,28 @@ all_keyframes: &all_keyframes [data=nuscenes, "data.root=${study.scene}"]
 # of the CPU scale's peak learning rate (provisional: section 3).
 real_epochs: &real_epochs trainer.max_epochs=24
 finetune: &finetune optim.lr=1.0e-3
+# Few real frames (study=real_recipe, docs/results/real.md section 3; 3D_all, n = 2 so far): a global rotation and
+# scaling, and for the LiDAR-only presets ground-truth sampling (pasted objects have no image content, so the
+# image presets take augment=global alone: each preset the augmentations that are valid for it).
 runs:  # each preset's fine-tuning right after its pretraining: a session that stops between them loses no weights it needs
   pp_all_sim: [model=pp_all]
-  pp_all_ft: {overrides: [*real_epochs, *finetune, model=pp_all], data: *real_split, init: pp_all_sim}
-  pp_all_real: {overrides: [*real_epochs, model=pp_all], data: *real_split}
+  pp_all_ft: {overrides: [*real_epochs, *finetune, model=pp_all, augment=global, sampling=gt], data: *real_split, init: pp_all_sim}
+  pp_all_real: {overrides: [*real_epochs, model=pp_all, augment=global, sampling=gt], data: *real_split}
   pp_few_sim: [model=pp_few]
-  pp_few_ft: {overrides: [*real_epochs, *finetune, model=pp_few], data: *real_split, init: pp_few_sim}
-  pp_few_real: {overrides: [*real_epochs, model=pp_few], data: *real_split}
+  pp_few_ft: {overrides: [*real_epochs, *finetune, model=pp_few, augment=global, sampling=gt], data: *real_split, init: pp_few_sim}
+  pp_few_real: {overrides: [*real_epochs, model=pp_few, augment=global, sampling=gt], data: *real_split}
   3d_all_sim: [model=3d_all]
-  3d_all_ft: {overrides: [*real_epochs, *finetune, model=3d_all], data: *real_split, init: 3d_all_sim}
-  3d_all_real: {overrides: [*real_epochs, model=3d_all], data: *real_split}
+  3d_all_ft: {overrides: [*real_epochs, *finetune, model=3d_all, augment=global, sampling=gt], data: *real_split, init: 3d_all_sim}
+  3d_all_real: {overrides: [*real_epochs, model=3d_all, augment=global, sampling=gt], data: *real_split}
   3d_few_sim: [model=3d_few]
-  3d_few_ft: {overrides: [*real_epochs, *finetune, model=3d_few], data: *real_split, init: 3d_few_sim}
-  3d_few_real: {overrides: [*real_epochs, model=3d_few], data: *real_split}
+  3d_few_ft: {overrides: [*real_epochs, *finetune, model=3d_few, augment=global, sampling=gt], data: *real_split, init: 3d_few_sim}
+  3d_few_real: {overrides: [*real_epochs, model=3d_few, augment=global, sampling=gt], data: *real_split}
   cam3d_few_sim: [model=cam3d_few]
-  cam3d_few_ft: {overrides: [*real_epochs, *finetune, model=cam3d_few], data: *real_split, init: cam3d_few_sim}
-  cam3d_few_real: {overrides: [*real_epochs, model=cam3d_few], data: *real_split}
+  cam3d_few_ft: {overrides: [*real_epochs, *finetune, model=cam3d_few, augment=global], data: *real_split, init: cam3d_few_sim}
+  cam3d_few_real: {overrides: [*real_epochs, model=cam3d_few, augment=global], data: *real_split}
   cam_few_sim: [model=cam_few]
-  cam_few_ft: {overrides: [*real_epochs, *finetune, model=cam_few], data: *real_split, init: cam_few_sim}
-  cam_few_real: {overrides: [*real_epochs, model=cam_few], data: *real_split}
+  cam_few_ft: {overrides: [*real_epochs, *finetune, model=cam_few, augment=global], data: *real_split, init: cam_few_sim}
+  cam_few_real: {overrides: [*real_epochs, model=cam_few, augment=global], data: *real_split}
 evals:
   zero_shot:
     title: "(a) Zero-shot: trained on simulation only, all 40 real keyframes (top 40)"
