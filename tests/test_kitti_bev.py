@@ -16,7 +16,10 @@ from ragno.evaluation.kitti_bev import (
     KittiBEVResult,
     KittiFrameObjects,
     get_thresholds,
+    iou_3d,
     kitti_bev_ap,
+    paired_iou_3d,
+    paired_rotated_bev_intersection,
     paired_rotated_bev_iou,
     rotated_bev_iou,
 )
@@ -150,6 +153,69 @@ def test_iou_matches_shapely():
     assert (ref > 0).mean() > 0.3 and ((ref > 0) & (ref < 1e-3)).any()  # the cases are not all trivial
 
 
+def test_intersection_matches_shapely():
+    rng = np.random.default_rng(11)
+    a, b = random_pairs(rng, 800)
+    mine = paired_rotated_bev_intersection(torch.from_numpy(a), torch.from_numpy(b)).numpy()
+    ref = shapely_inter(shapely.polygons(np_corners(a)), shapely.polygons(np_corners(b)))
+    assert np.abs(mine - ref).max() < 1e-9
+
+
+def box3(*rows: tuple[float, ...]) -> torch.Tensor:
+    return torch.tensor(rows, dtype=torch.float64).reshape(-1, 7)
+
+
+def test_iou_3d_hand_cases():
+    def iou(a, b):
+        return float(paired_iou_3d(box3(a), box3(b))[0])
+
+    assert iou((1, 2, 0.5, 4, 2, 1.5, 0.3), (1, 2, 0.5, 4, 2, 1.5, 0.3)) == pytest.approx(1.0, abs=1e-12)
+    assert iou((0, 0, 0, 2, 2, 2, 0), (0, 0, 1, 2, 2, 2, 0)) == pytest.approx(1 / 3, abs=1e-12)  # half the height
+    assert iou((0, 0, 0, 2, 2, 2, 0), (1, 0, 1, 2, 2, 2, 0)) == pytest.approx(1 / 7, abs=1e-12)  # a quarter of the volume
+    assert iou((0, 0, 0, 2, 2, 2, 0), (0, 0, 2, 2, 2, 2, 0)) == pytest.approx(0.0, abs=1e-12)  # stacked, touching
+    assert iou((0, 0, 0, 2, 2, 2, 0), (0, 0, 5, 2, 2, 2, 0)) == 0.0
+    assert iou((0, 0, 0, 4, 4, 4, 0.2), (0, 0, 0, 2, 2, 2, 0.2)) == pytest.approx(1 / 8, abs=1e-12)  # inside
+    assert iou((0, 0, 0, 2, 2, 0, 0), (0, 0, 0, 2, 2, 2, 0)) == 0.0  # no height
+    with pytest.raises(ValueError, match=r"Tensor\[P, 7\]"):
+        paired_iou_3d(box((0, 0, 1, 1, 0)), box((0, 0, 1, 1, 0)))
+
+
+def test_iou_3d_matches_shapely():
+    rng = np.random.default_rng(5)
+    a, b = random_pairs(rng, 1200)
+    n = len(a)
+    za, ha = rng.uniform(-1, 1, n), rng.uniform(0.1, 3, n)
+    zb, hb = za + rng.uniform(-2, 2, n) * (ha + 1) / 2, rng.uniform(0.1, 3, n)
+    k = n // 4  # same vertical extent; and touching on top
+    zb[:k], hb[:k] = za[:k], ha[:k]
+    zb[k : 2 * k] = za[k : 2 * k] + (ha[k : 2 * k] + hb[k : 2 * k]) / 2
+    a3 = np.stack([a[:, 0], a[:, 1], za, a[:, 2], a[:, 3], ha, a[:, 4]], 1)
+    b3 = np.stack([b[:, 0], b[:, 1], zb, b[:, 2], b[:, 3], hb, b[:, 4]], 1)
+    area = shapely_inter(shapely.polygons(np_corners(a)), shapely.polygons(np_corners(b)))
+    dz = np.clip(np.minimum(za + ha / 2, zb + hb / 2) - np.maximum(za - ha / 2, zb - hb / 2), 0, None)
+    inter = area * dz
+    ref = inter / (a[:, 2] * a[:, 3] * ha + b[:, 2] * b[:, 3] * hb - inter)
+    mine = paired_iou_3d(torch.from_numpy(a3), torch.from_numpy(b3)).numpy()
+    assert np.abs(mine - ref).max() < 1e-9
+    assert np.abs(paired_iou_3d(torch.from_numpy(b3), torch.from_numpy(a3)).numpy() - ref).max() < 1e-9
+    assert (ref > 0).mean() > 0.2 and (ref[: 2 * k] < np.abs(shapely_iou(a, b)[: 2 * k]) + 1e-12).all()
+    full = iou_3d(torch.from_numpy(a3[:20]), torch.from_numpy(b3[:30])).numpy()
+    pairs = paired_iou_3d(torch.from_numpy(np.repeat(a3[:20], 30, 0)), torch.from_numpy(np.tile(b3[:30], (20, 1)))).numpy()
+    assert np.abs(full - pairs.reshape(20, 30)).max() == 0.0
+
+
+def test_3d_ap_needs_the_height_right():
+    gts = cars(50, 1)
+    dets_same = [[as_det(o, 0.9) for o in f] for f in gts]
+    dets_up = [[as_det(o, 0.9, location=(o.location[0], o.location[1] - 0.5, o.location[2])) for o in f] for f in gts]
+    assert evaluate(gts, dets_same, metric="3d").ap("Car") == pytest.approx(1.0)
+    assert evaluate(gts, dets_up, metric="bev").ap("Car") == pytest.approx(1.0)  # the footprint is right
+    assert evaluate(gts, dets_up, metric="3d").ap("Car") == 0.0  # IoU (1.5 - 0.5) / (1.5 + 0.5) = 0.5 < 0.7
+    assert evaluate(gts, dets_up, metric="3d", min_overlap=0.45).ap("Car") == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="metric must be one of"):
+        evaluate(gts, dets_same, metric="2d")
+
+
 def test_all_pairs_equals_paired():
     rng = np.random.default_rng(3)
     a, b = random_pairs(rng, 80)
@@ -176,13 +242,20 @@ def ref_polygon(o: KittiObject):
     return shapely.Polygon(pts)
 
 
-def ref_overlaps(gts: list[KittiObject], dets: list[KittiObject]) -> list[list[float]]:
+def ref_overlaps(gts: list[KittiObject], dets: list[KittiObject], metric: str = "bev") -> list[list[float]]:
+    """The devkit's bev_box_overlap, or d3_box_overlap: the footprint overlap times the overlap of
+    [y - h, y], over the union of the volumes."""
     out = []
     for d in dets:
         row = []
         for g in gts:
             inter = float(shapely_inter(ref_polygon(d), ref_polygon(g)))
-            union = d.l * d.w + g.l * g.w - inter
+            if metric == "bev":
+                union = d.l * d.w + g.l * g.w - inter
+            else:
+                iw = min(d.location[1], g.location[1]) - max(d.location[1] - d.h, g.location[1] - g.h)
+                inter = inter * iw if iw > 0 else 0.0
+                union = d.l * d.w * d.h + g.l * g.w * g.h - inter
             row.append(inter / union if union > 0 else 0.0)
         out.append(row)
     return out
@@ -271,8 +344,8 @@ def ref_thresholds(scores, num_gt):
     return out
 
 
-def ref_ap(gt_frames, det_frames, cls, diff, min_overlap) -> tuple[float, float, int]:
-    overlaps = [ref_overlaps(g, d) for g, d in zip(gt_frames, det_frames)]
+def ref_ap(gt_frames, det_frames, cls, diff, min_overlap, metric: str = "bev") -> tuple[float, float, int]:
+    overlaps = [ref_overlaps(g, d, metric) for g, d in zip(gt_frames, det_frames)]
     cleaned = [ref_clean(g, d, cls, diff) for g, d in zip(gt_frames, det_frames)]
     scores = [[o.score for o in d] for d in det_frames]
     num_valid = sum(c[0] for c in cleaned)
@@ -357,18 +430,28 @@ def random_frame(rng: np.random.Generator, spread: float = 8.0) -> tuple[list[Ki
     return gts, [dets[i] for i in order]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_matches_plain_devkit_reference(seed: int):
+def lifted(o: KittiObject, rng: np.random.Generator) -> KittiObject:
+    """``o`` moved up or down (camera y) and its height changed: the 3D overlap differs from the BEV one."""
+    x, y, z = o.location
+    return as_det(o, o.score, location=(x, y + float(rng.choice([0.0, 0.0, 0.1, -0.3, 0.8])), z),
+                  h=o.h * float(rng.choice([1.0, 1.0, 0.8, 1.3])))  # fmt: skip
+
+
+@pytest.mark.parametrize("seed,metric", [(0, "bev"), (1, "bev"), (2, "bev"), (0, "3d"), (1, "3d")])
+def test_matches_plain_devkit_reference(seed: int, metric: str):
     rng = np.random.default_rng(seed)
     frames = [random_frame(rng) for _ in range(30)] + [([], []), ([], random_frame(rng)[1]), (random_frame(rng)[0], [])]
     gt_objs, det_objs = [f[0] for f in frames], [f[1] for f in frames]
+    if metric == "3d":
+        det_objs = [[lifted(d, rng) for d in dets] for dets in det_objs]
     overlap = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
-    result = kitti_bev_ap([KittiFrameObjects.from_objects(g) for g in gt_objs], [KittiFrameObjects.from_objects(d) for d in det_objs])
-    assert result.min_overlap == (0.7, 0.5, 0.5)
+    result = kitti_bev_ap([KittiFrameObjects.from_objects(g) for g in gt_objs], [KittiFrameObjects.from_objects(d) for d in det_objs],
+                          metric=metric)  # fmt: skip
+    assert result.min_overlap == (0.7, 0.5, 0.5) and result.metric == metric
     nonzero = 0
     for ci, cls in enumerate(result.classes):
         for di in range(3):
-            r40, r11, num_valid = ref_ap(gt_objs, det_objs, cls, di, overlap[cls])
+            r40, r11, num_valid = ref_ap(gt_objs, det_objs, cls, di, overlap[cls], metric)
             assert int(result.num_gt[ci, di]) == num_valid
             got40, got11 = float(result.ap_r40[ci, di]), float(result.ap_r11[ci, di])
             assert got40 == pytest.approx(r40, abs=1e-9, nan_ok=True), (cls, di)

@@ -1,8 +1,8 @@
-"""KITTI's bird's-eye-view average precision on rotated boxes, as the official devkit computes it.
+"""KITTI's bird's-eye-view and 3D average precision on rotated boxes, as the official devkit computes them.
 
-This reproduces the BEV metric of the official KITTI object devkit in the Python form most papers
-report (``kitti_object_eval_python`` in OpenPCDet / second.pytorch), vectorised in torch over frames.
-AP is returned as a fraction in [0, 1] (the devkit prints 100 times it).
+This reproduces the BEV and 3D metrics of the official KITTI object devkit in the Python form most
+papers report (``kitti_object_eval_python`` in OpenPCDet / second.pytorch), vectorised in torch over
+frames. AP is returned as a fraction in [0, 1] (the devkit prints 100 times it).
 
 Boxes
 -----
@@ -16,6 +16,11 @@ A KITTI object's BEV box is centred on its camera ``(x, z)`` with length ``l`` a
 devkit's ``rotate_iou`` turns the rectangle *clockwise* by ``rotation_y`` in the (x, z) plane
 (heading ``(cos ry, -sin ry)``, the physical footprint), i.e. ``yaw = -rotation_y`` here. The sign
 matters: mirroring every footprint about its own centre changes the IoU of offset boxes.
+
+The 3D IoU (``iou_3d``, boxes ``(cx, cy, cz, length, width, height, yaw)``, cz the centre of the
+vertical extent) is the footprints' overlap area times the overlap of the vertical extents, over the
+union of the two volumes; a KITTI object spans ``[y - h, y]`` on the camera's downward y axis (its
+location is the bottom face's centre), as in the devkit's ``d3_box_overlap``.
 
 Per frame, class and difficulty (the devkit's ``clean_data``)
 -------------------------------------------------------------
@@ -92,6 +97,7 @@ NEIGHBOUR_CLASSES: Mapping[str, str] = {"car": "van", "pedestrian": "person_sitt
 DEFAULT_MIN_OVERLAP: Mapping[str, float] = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
 N_SAMPLE_PTS = 41
 INTERPOLATIONS: tuple[str, ...] = ("R40", "R11")
+METRICS: tuple[str, ...] = ("bev", "3d")
 _F64 = torch.float64
 _PAIR_CHUNK = 1 << 18  # pairs per IoU batch (about 100 MB of temporaries)
 
@@ -157,7 +163,8 @@ def _convex_area(px: Tensor, py: Tensor, ok: Tensor) -> Tensor:
     return torch.where(n >= 3, 0.5 * cross.sum(1), 0.0)
 
 
-def _paired_iou_dense(a: Tensor, b: Tensor) -> Tensor:
+def _paired_inter_dense(a: Tensor, b: Tensor) -> Tensor:
+    """Intersection area of row i of ``a`` with row i of ``b`` (Tensors[P, 5] float64)."""
     # Work in a frame centred on a's centre (keeps coordinates small).
     bx, by = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
     ax, ay = torch.zeros_like(bx), torch.zeros_like(by)
@@ -170,10 +177,40 @@ def _paired_iou_dense(a: Tensor, b: Tensor) -> Tensor:
     xb, yb = _corners(bx, by, lb / 2, wb / 2, cos_b, sin_b)
     pxa, pya, oka = _clip_edges(xa, ya, bx, by, cos_b, sin_b, lb / 2 + tol, wb / 2 + tol)
     pxb, pyb, okb = _clip_edges(xb, yb, ax, ay, cos_a, sin_a, la / 2 + tol, wa / 2 + tol)
-    area_a, area_b = la * wa, lb * wb
     inter = _convex_area(torch.cat([pxa, pxb], 1), torch.cat([pya, pyb], 1), torch.cat([oka, okb], 1))
-    inter = torch.minimum(inter.clamp(min=0.0), torch.minimum(area_a, area_b))
-    union = area_a + area_b - inter
+    return torch.minimum(inter.clamp(min=0.0), torch.minimum(la * wa, lb * wb))
+
+
+def _check_paired(a: Tensor, b: Tensor, width: int) -> None:
+    if a.shape != b.shape or a.dim() != 2 or a.shape[1] != width:
+        raise ValueError(f"expected two Tensor[P, {width}] of the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
+
+
+def paired_rotated_bev_intersection(a: Tensor, b: Tensor) -> Tensor:
+    """Overlap area of row i of ``a`` with row i of ``b``.
+
+    Args:
+        a, b (Tensor[P, 5]): boxes (cx, cy, length, width, yaw), yaw counter-clockwise (rad);
+            negative sizes count as 0.
+
+    Returns:
+        Tensor[P] float64, at most the smaller box's area.
+    """
+    _check_paired(a, b, 5)
+    a, b = a.to(_F64), b.to(_F64)
+    out = torch.zeros(a.shape[0], dtype=_F64, device=a.device)
+    # Only pairs whose circumscribed circles meet can overlap.
+    ra = 0.5 * torch.hypot(a[:, 2], a[:, 3])
+    rb = 0.5 * torch.hypot(b[:, 2], b[:, 3])
+    near = (torch.hypot(*(a[:, :2] - b[:, :2]).unbind(1)) <= (ra + rb) * (1 + 1e-9)).nonzero().squeeze(1)
+    for s in range(0, near.numel(), _PAIR_CHUNK):
+        idx = near[s : s + _PAIR_CHUNK]
+        out[idx] = _paired_inter_dense(a[idx], b[idx])
+    return out
+
+
+def _ratio(inter: Tensor, size_a: Tensor, size_b: Tensor) -> Tensor:
+    union = size_a + size_b - inter
     return torch.where(union > 0, inter / torch.where(union > 0, union, 1.0), 0.0)
 
 
@@ -187,32 +224,64 @@ def paired_rotated_bev_iou(a: Tensor, b: Tensor) -> Tensor:
     Returns:
         Tensor[P] float64 in [0, 1]: 0 for a zero-size box, 1 for identical boxes.
     """
-    if a.shape != b.shape or a.dim() != 2 or a.shape[1] != 5:
-        raise ValueError(f"expected two Tensor[P, 5] of the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
+    inter = paired_rotated_bev_intersection(a, b)
     a, b = a.to(_F64), b.to(_F64)
-    out = torch.zeros(a.shape[0], dtype=_F64, device=a.device)
-    # Only pairs whose circumscribed circles meet can overlap.
-    ra = 0.5 * torch.hypot(a[:, 2], a[:, 3])
-    rb = 0.5 * torch.hypot(b[:, 2], b[:, 3])
-    near = (torch.hypot(*(a[:, :2] - b[:, :2]).unbind(1)) <= (ra + rb) * (1 + 1e-9)).nonzero().squeeze(1)
-    for s in range(0, near.numel(), _PAIR_CHUNK):
-        idx = near[s : s + _PAIR_CHUNK]
-        out[idx] = _paired_iou_dense(a[idx], b[idx])
+    return _ratio(inter, a[:, 2].clamp(min=0) * a[:, 3].clamp(min=0), b[:, 2].clamp(min=0) * b[:, 3].clamp(min=0))
+
+
+#: columns of a 3D box (cx, cy, cz, length, width, height, yaw) that make its BEV footprint.
+BEV_OF_3D: tuple[int, ...] = (0, 1, 3, 4, 6)
+
+
+def paired_iou_3d(a: Tensor, b: Tensor) -> Tensor:
+    """3D IoU of row i of ``a`` with row i of ``b``: the rotated footprints' overlap area times the
+    overlap of the vertical extents, over the union of the volumes (KITTI's ``d3_box_overlap``).
+
+    Args:
+        a, b (Tensor[P, 7]): boxes (cx, cy, cz, length, width, height, yaw) with cz the *centre* of
+            the vertical extent and yaw counter-clockwise about the vertical axis (rad); negative
+            sizes count as 0.
+
+    Returns:
+        Tensor[P] float64 in [0, 1].
+    """
+    _check_paired(a, b, 7)
+    a, b = a.to(_F64), b.to(_F64)
+    cols = list(BEV_OF_3D)
+    area = paired_rotated_bev_intersection(a[:, cols], b[:, cols])
+    ha, hb = a[:, 5].clamp(min=0), b[:, 5].clamp(min=0)
+    top = torch.minimum(a[:, 2] + ha / 2, b[:, 2] + hb / 2)
+    bottom = torch.maximum(a[:, 2] - ha / 2, b[:, 2] - hb / 2)
+    inter = area * (top - bottom).clamp(min=0.0)
+
+    def volume(x: Tensor) -> Tensor:
+        return x[:, 3].clamp(min=0) * x[:, 4].clamp(min=0) * x[:, 5].clamp(min=0)
+
+    return _ratio(inter, volume(a), volume(b))
+
+
+def _all_pairs(paired: Any, a: Tensor, b: Tensor, width: int) -> Tensor:
+    if a.dim() != 2 or b.dim() != 2 or a.shape[1] != width or b.shape[1] != width:
+        raise ValueError(f"expected Tensor[N, {width}] and Tensor[M, {width}], got {tuple(a.shape)} and {tuple(b.shape)}")
+    n, m = a.shape[0], b.shape[0]
+    out = torch.zeros(n, m, dtype=_F64, device=a.device)
+    rows = max(1, _PAIR_CHUNK // max(m, 1))
+    for s in range(0, n, rows):  # chunks of rows, at most _PAIR_CHUNK pairs each
+        k = min(rows, n - s)
+        out[s : s + k] = paired(a[s : s + k].repeat_interleave(m, dim=0), b.repeat(k, 1)).reshape(k, m)
     return out
 
 
 def rotated_bev_iou(a: Tensor, b: Tensor) -> Tensor:
     """IoU of every box of ``a`` (Tensor[N, 5]) with every box of ``b`` (Tensor[M, 5]), Tensor[N, M]
     float64; boxes as in ``paired_rotated_bev_iou``."""
-    if a.dim() != 2 or b.dim() != 2 or a.shape[1] != 5 or b.shape[1] != 5:
-        raise ValueError(f"expected Tensor[N, 5] and Tensor[M, 5], got {tuple(a.shape)} and {tuple(b.shape)}")
-    n, m = a.shape[0], b.shape[0]
-    out = torch.zeros(n, m, dtype=_F64, device=a.device)
-    rows = max(1, _PAIR_CHUNK // max(m, 1))
-    for s in range(0, n, rows):  # chunks of rows, at most _PAIR_CHUNK pairs each
-        k = min(rows, n - s)
-        out[s : s + k] = paired_rotated_bev_iou(a[s : s + k].repeat_interleave(m, dim=0), b.repeat(k, 1)).reshape(k, m)
-    return out
+    return _all_pairs(paired_rotated_bev_iou, a, b, 5)
+
+
+def iou_3d(a: Tensor, b: Tensor) -> Tensor:
+    """3D IoU of every box of ``a`` (Tensor[N, 7]) with every box of ``b`` (Tensor[M, 7]), Tensor[N, M]
+    float64; boxes as in ``paired_iou_3d``."""
+    return _all_pairs(paired_iou_3d, a, b, 7)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -283,10 +352,17 @@ class KittiFrameObjects:
         z = torch.zeros(0, dtype=_F64)
         return cls((), z, torch.zeros(0, dtype=torch.long), z.reshape(0, 4), z.reshape(0, 3), z.reshape(0, 3), z, z)
 
+    def boxes_3d(self) -> Tensor:
+        """Tensor[N, 7] float64: (x, z, y - h / 2, l, w, h, -rotation_y) for ``iou_3d``: the footprint
+        as in ``bev_boxes`` and the vertical extent ``[y - h, y]`` of the camera's (downward) y axis,
+        as the devkit's ``d3_box_overlap``."""
+        loc, dims = self.location.to(_F64), self.dims_hwl.to(_F64)
+        h = dims[:, 0]
+        return torch.stack([loc[:, 0], loc[:, 2], loc[:, 1] - h / 2, dims[:, 2], dims[:, 1], h, -self.rotation_y.to(_F64)], dim=1)
+
     def bev_boxes(self) -> Tensor:
         """Tensor[N, 5] float64: (x, z, l, w, -rotation_y), the devkit's footprints for ``rotated_bev_iou``."""
-        loc, dims = self.location.to(_F64), self.dims_hwl.to(_F64)
-        return torch.stack([loc[:, 0], loc[:, 2], dims[:, 2], dims[:, 1], -self.rotation_y.to(_F64)], dim=1)
+        return self.boxes_3d()[:, list(BEV_OF_3D)]
 
 
 @dataclass(frozen=True)
@@ -298,7 +374,7 @@ class _Flat:
     truncated: Tensor
     occluded: Tensor
     height: Tensor  # bbox y2 - y1
-    boxes: Tensor  # [N, 5] BEV
+    boxes: Tensor  # [N, 7] (``KittiFrameObjects.boxes_3d``)
     score: Tensor
     vocab: dict[str, int]  # name -> code
     code: Tensor  # [N] long
@@ -315,7 +391,7 @@ class _Flat:
         bbox = cat("bbox", (4,))
         names = [n.lower() for f in frames for n in f.names]
         vocab = {n: i for i, n in enumerate(dict.fromkeys(names))}
-        boxes = torch.cat([f.bev_boxes().cpu() for f in frames]) if frames else torch.zeros(0, 5, dtype=_F64)
+        boxes = torch.cat([f.boxes_3d().cpu() for f in frames]) if frames else torch.zeros(0, 7, dtype=_F64)
         return _Flat(
             frame=torch.repeat_interleave(torch.arange(len(frames)), counts),
             names=names,
@@ -351,6 +427,7 @@ class KittiBEVResult:
             ``DIFFICULTIES``), NaN where the class has no valid ground truth (or, as in the devkit,
             where a threshold's precision is 0/0: module docstring).
         num_gt (Tensor[C, 3] long): valid ground truths.
+        metric: ``"bev"`` or ``"3d"``, the overlap the matches were made on.
     """
 
     classes: tuple[str, ...]
@@ -358,6 +435,7 @@ class KittiBEVResult:
     ap_r40: Tensor
     ap_r11: Tensor
     num_gt: Tensor
+    metric: str = "bev"
 
     def _table(self, interpolation: str) -> Tensor:
         if interpolation not in INTERPOLATIONS:
@@ -540,7 +618,9 @@ def _resolve_min_overlap(classes: Sequence[str], min_overlap: float | Mapping[st
     return values
 
 
-def _frame_pairs(g: _Flat, d: _Flat, g_keep: Tensor, d_keep: Tensor, num_frames: int) -> tuple[Tensor, Tensor, Tensor]:
+def _frame_pairs(
+    g: _Flat, d: _Flat, g_keep: Tensor, d_keep: Tensor, num_frames: int, metric: str
+) -> tuple[Tensor, Tensor, Tensor]:
     """Every (detection, ground truth) pair of the same frame among the kept ones, with IoU > 0."""
     gi_all = g_keep.nonzero().squeeze(1)
     di_all = d_keep.nonzero().squeeze(1)
@@ -550,7 +630,11 @@ def _frame_pairs(g: _Flat, d: _Flat, g_keep: Tensor, d_keep: Tensor, num_frames:
     di = di_all.repeat_interleave(per_det)
     within = torch.arange(di.numel()) - (per_det.cumsum(0) - per_det).repeat_interleave(per_det)
     gi = gi_all[g_start[d.frame[di]] + within]
-    iou = paired_rotated_bev_iou(d.boxes[di], g.boxes[gi])
+    if metric == "3d":
+        iou = paired_iou_3d(d.boxes[di], g.boxes[gi])
+    else:
+        cols = list(BEV_OF_3D)
+        iou = paired_rotated_bev_iou(d.boxes[di][:, cols], g.boxes[gi][:, cols])
     keep = iou > 0
     return di[keep], gi[keep], iou[keep]
 
@@ -560,19 +644,25 @@ def kitti_bev_ap(
     det: Sequence[KittiFrameObjects],
     classes: Sequence[str] = ("Car", "Pedestrian", "Cyclist"),
     min_overlap: float | Mapping[str, float] | None = None,
+    metric: str = "bev",
 ) -> KittiBEVResult:
-    """KITTI BEV AP (R40 and R11) per class and difficulty, as the official devkit (module docstring).
+    """KITTI BEV or 3D AP (R40 and R11) per class and difficulty, as the official devkit (module docstring).
 
     Args:
         gt, det: ground truth and detections of each frame (``gt[i]`` and ``det[i]`` the same frame).
         classes: KITTI types to evaluate (case-insensitive).
         min_overlap: IoU a match must exceed, per class (a mapping) or for all (a float); default
-            ``DEFAULT_MIN_OVERLAP`` (Car 0.7, Pedestrian 0.5, Cyclist 0.5).
+            ``DEFAULT_MIN_OVERLAP`` (Car 0.7, Pedestrian 0.5, Cyclist 0.5; the devkit's for BEV
+            and 3D alike).
+        metric: ``"bev"`` (the rotated footprints' IoU) or ``"3d"`` (``paired_iou_3d`` of
+            ``KittiFrameObjects.boxes_3d``); the matching and the AP are the same for both.
 
     Raises:
-        ValueError: different numbers of frames, a missing or out-of-range min_overlap, or a
-            detection score that is not finite.
+        ValueError: different numbers of frames, a missing or out-of-range min_overlap, an unknown
+            metric, or a detection score that is not finite.
     """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
     if len(gt) != len(det):
         raise ValueError(f"gt has {len(gt)} frames, det {len(det)}")
     classes = tuple(classes)
@@ -591,7 +681,7 @@ def kitti_bev_ap(
     for c in lowered:
         g_keep |= cls_gt[c] | nbr_gt[c]
         d_keep |= cls_det[c]
-    pairs = _frame_pairs(g, d, g_keep, d_keep, F)
+    pairs = _frame_pairs(g, d, g_keep, d_keep, F, metric)
 
     r40 = torch.full((len(classes), len(DIFFICULTIES)), math.nan, dtype=_F64)
     r11 = r40.clone()
@@ -606,4 +696,4 @@ def kitti_bev_ap(
             ig_det = torch.where(det_height < MIN_HEIGHT[di], 1, torch.where(cls_det[c], 0, -1))
             num_gt[ci, di] = int((ig_gt == 0).sum())
             r40[ci, di], r11[ci, di] = _class_ap(g, d, pairs, ig_gt, ig_det, F, overlaps[ci])
-    return KittiBEVResult(classes=classes, min_overlap=overlaps, ap_r40=r40, ap_r11=r11, num_gt=num_gt)
+    return KittiBEVResult(classes=classes, min_overlap=overlaps, ap_r40=r40, ap_r11=r11, num_gt=num_gt, metric=metric)
