@@ -22,7 +22,7 @@ all_keyframes: &all_keyframes [data=nuscenes, "data.root=${study.scene}"]
 # of the CPU scale's peak learning rate (provisional: section 3).
 real_epochs: &real_epochs trainer.max_epochs=24
 finetune: &finetune optim.lr=1.0e-3
-# Few real frames (study=real_recipe, docs/results/real.md section 3; 3D_all, n = 2 so far): a global rotation and
+# Few real frames (study=real_recipe, docs/results/real.md section 3; 3D_all, n = 3: each holds): a global rotation and
 # scaling, and for the LiDAR-only presets ground-truth sampling (pasted objects have no image content, so the
 # image presets take augment=global alone: each preset the augmentations that are valid for it).
 runs:  # each preset's fine-tuning right after its pretraining: a session that stops between them loses no weights it needs

@@ -23,7 +23,7 @@ runs:
                  init: 3d_all_sim}
 evals:
   recipe:
-    title: "3D_all on real keyframes 30-39 (top 40): trained on 0-29 alone or fine-tuned there from simulation; the paper's augmentation, + augment=global, + sampling=gt"
+    title: "3D_all, real keyframes 30-39 (top 40): real only or fine-tuned, by augmentation"
     runs: [3d_all_real, 3d_all_real_global, 3d_all_real_gt, 3d_all_ft, 3d_all_ft_gt]
     data: *real_split
     overrides: ["eval.layers=[32,16,8,4]", eval.topk=40]
