@@ -296,6 +296,9 @@ class Batch:
         regression (Tensor[B, 3, NXo, NYo] | None): the (dx, dy, s) targets, ``None`` without labels.
         positive (Tensor[B, NXo, NYo] | None): the cells with a regression target, ``None`` without labels.
         ignore (Tensor[B, NXo, NYo] bool | None): cells of ``IGNORE`` boxes, no heatmap loss there.
+        points (Tensor[P, 4] | None): every sample's points (x, y, z, intensity), concatenated (a
+            second stage reads them: ``ragno.models.refine``).
+        point_sample (Tensor[P] long | None): the sample of each of ``points``.
         boxes (list): ground-truth boxes per sample.
         dontcare (list): image regions per sample.
         infos (list): provenance per sample.
@@ -317,6 +320,8 @@ class Batch:
     regression: Tensor | None = None
     positive: Tensor | None = None
     ignore: Tensor | None = None
+    points: Tensor | None = None
+    point_sample: Tensor | None = None
 
     @property
     def size(self) -> int:

@@ -113,6 +113,7 @@ def build_module(cfg: DictConfig) -> RPNModule:
     _check_loss(network, loss, cfg)
     if isinstance(loss, RPNLoss):  # the loss compares sides in the code the regression head uses
         loss.size = str(cfg.net.get("size", "linear"))
+    network, loss = _refine(cfg, network, loss)
     frozen = _frozen(cfg)
     try:
         module = _rpn_module(cfg, network, loss, classes, frozen)
@@ -148,6 +149,37 @@ def _rpn_module(cfg: DictConfig, network: nn.Module, loss: nn.Module, classes: t
         pct_start=float(cfg.optim.pct_start),
         frozen=frozen,
     )
+
+
+def _refine(cfg: DictConfig, network: nn.Module, loss: nn.Module) -> tuple[nn.Module, nn.Module]:
+    """``refine``: the network and loss unchanged (refine=none), or wrapped with the second stage
+    (``ragno.models.two_stage``, conf/refine/points.yaml)."""
+    node = cfg.get("refine")
+    if node is None or not node.get("_target_"):
+        return network, loss
+    from hydra.utils import get_class
+
+    from ragno.models.refine import RefineLoss
+    from ragno.models.two_stage import TwoStage, TwoStageLoss
+
+    name = node.get("name", "?")
+    if not isinstance(network, RAGNORPN):
+        arch = cfg.arch.get("name", "?")
+        raise ConfigError(f"refine={name} refines R-AGNO-RPN's proposals (arch=rpn), not {type(network).__name__} (arch={arch})")
+    try:
+        cls = get_class(str(node._target_))
+    except Exception as e:  # noqa: BLE001 (hydra raises several kinds)
+        raise ConfigError(f"refine._target_={node._target_} cannot be imported: {e}") from None
+    boxes = node.get("mean_boxes")
+    refiner = cls(
+        classes=tuple(cfg.data.classes),
+        context_channels=int(tuple(network.fusion.out_channels)[-1]) if bool(node.get("context", True)) else 0,
+        num_points=int(node.get("num_points", 128)), margin=float(node.get("margin", 1.5)), width=int(node.get("width", 64)),
+        heading_bins=int(node.get("heading_bins", 12)),
+        mean_boxes=None if boxes is None else OmegaConf.to_container(boxes, resolve=True),
+    )  # fmt: skip
+    two = TwoStage(network, refiner, grid_from_config(cfg), top_k=int(cfg.top_k), jitter=int(node.get("jitter", 4)))
+    return two, TwoStageLoss(loss, refiner, RefineLoss(fg_iou=float(node.get("fg_iou", 0.3))), weight=float(node.get("weight", 1.0)))
 
 
 def _frozen(cfg: DictConfig) -> tuple[str, ...]:

@@ -11,7 +11,6 @@ test-time trim come from the command.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -316,5 +315,5 @@ def iter_proposals(
                 torch.cuda.synchronize(device)
             times.add(time.perf_counter() - start)
         props = module.propose(out, top_k=k)
-        props = [Proposals(**{f.name: getattr(p, f.name).cpu() for f in dataclasses.fields(p)}) for p in props]
+        props = [p.to("cpu") for p in props]
         yield items, batch, props

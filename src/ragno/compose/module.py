@@ -164,11 +164,11 @@ class RPNModule(L.LightningModule):
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         out = self.model(batch)
         loss = self.loss(out, batch)
-        self.log_dict(
-            {"train/loss": loss.total, "train/cls": loss.cls, "train/reg": loss.reg},
-            batch_size=batch.size,
-            prog_bar=False,
-        )
+        terms = {"train/loss": loss.total, "train/cls": loss.cls, "train/reg": loss.reg}
+        second = getattr(loss, "refine", None)  # a second stage's terms (ragno.models.two_stage)
+        if second is not None:
+            terms.update({f"train/refine_{k}": getattr(second, k) for k in ("total", "box", "heading", "direction", "iou")})
+        self.log_dict(terms, batch_size=batch.size, prog_bar=False)
         self.log("loss", loss.total, batch_size=batch.size, prog_bar=True, logger=False)
         return loss.total
 

@@ -13,6 +13,7 @@ defaults:
   - merge: softmax
   - trainer: default
   - arch: rpn         # the network: rpn (R-AGNO-RPN from the groups above) | pointpillars (model=pp_all sets it)
+  - refine: none      # the second stage: none (the RPN's squares) | points (oriented 3D boxes: conf/refine/points.yaml)
   - search: null      # -m search=recipe: an Optuna search over the recipe (conf/search/recipe.yaml, ragno[cluster])
   - _self_            # before the preset and the scale, so that they set preset, net, optim, trainer
   - model: cam_few

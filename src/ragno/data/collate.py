@@ -14,7 +14,8 @@ def collate(items: Sequence[ProcessedSample]) -> Batch:
     """Stack images (zero-padded to the largest), concatenate voxels, stack targets.
 
     Voxel coordinates gain the sample index as first column: ``voxel_coords`` (Tensor[V, 3]) is
-    (b, ix, iy). Targets are stacked only when every sample has them (labelled data).
+    (b, ix, iy); the points are concatenated with their sample index (``point_sample``). Targets are
+    stacked only when every sample has them (labelled data).
     """
     if not items:
         raise ValueError("collate needs at least one sample")
@@ -55,6 +56,8 @@ def collate(items: Sequence[ProcessedSample]) -> Batch:
         regression=torch.stack([t.regression for t in targets]) if labelled else None,
         positive=torch.stack([t.positive for t in targets]) if labelled else None,
         ignore=_ignore(targets) if labelled else None,
+        points=torch.cat([it.sample.points[:, :4] for it in items]).float(),
+        point_sample=torch.cat([torch.full((it.sample.points.shape[0],), i, dtype=torch.long) for i, it in enumerate(items)]),
     )
 
 

@@ -17,6 +17,9 @@ becomes a cuboid (``proposal_cuboids``):
 * 2D box: the projection of the cuboid, cut at the camera's near plane, clipped to the image
   (a cuboid wholly outside the image gets a box of zero width or height on the image border).
 
+A second stage's proposals (``refine=points``: ``Proposals.box``) carry oriented 3D boxes; those are
+the cuboids as they are (their own height, bottom and ``rotation_y``), the rest is the same.
+
 The camera frame is the one KITTI labels use: ``KittiCalib.velo_to_rect`` (KITTI and synthetic data,
 the rectified camera) or ``NuScenesCalib.f_to_camera`` (nuScenes: that camera's own frame, which has
 no rectification).
@@ -133,8 +136,21 @@ def ground_under_squares(points: Tensor, center: Tensor, side: Tensor, ground: G
     return torch.where(n >= int(ground.min_points), est, torch.full_like(est, float(ground.fallback_z)))
 
 
+def box_cuboids(proposals: Proposals) -> Boxes:
+    """A second stage's boxes (``Proposals.box``) as ``Boxes`` with the proposals' scores and labels.
+
+    Raises:
+        ValueError: proposals without boxes (the RPN's squares: ``proposal_cuboids``).
+    """
+    if proposals.box is None:
+        raise ValueError("these proposals have no boxes (a model without a second stage): use proposal_cuboids")
+    b = proposals.box.float()
+    return Boxes.create(b[:, :3], b[:, 3:6], b[:, 6], proposals.label, score=proposals.score)
+
+
 def proposal_cuboids(proposals: Proposals, points: Tensor, heights: Tensor, ground: GroundEstimate) -> Boxes:
-    """The cuboid of each proposal (module docstring), LiDAR frame, ``yaw = -pi/2``, with scores and labels.
+    """The cuboid of each proposal (module docstring), LiDAR frame, ``yaw = -pi/2``, with scores and labels;
+    for proposals with a second stage's boxes (``Proposals.box``), those boxes.
 
     Args:
         proposals: K squares of one frame.
@@ -145,6 +161,8 @@ def proposal_cuboids(proposals: Proposals, points: Tensor, heights: Tensor, grou
         ``Boxes`` of K cuboids (``box2d`` NaN until ``image_boxes`` fills it).
     """
     k = len(proposals)
+    if proposals.box is not None:  # a second stage's oriented boxes are the cuboids themselves
+        return box_cuboids(proposals)
     h = heights[proposals.label]
     bottom = ground_under_squares(points, proposals.center, proposals.side, ground)
     center = torch.cat([proposals.center.float(), (bottom + h / 2)[:, None]], dim=1)

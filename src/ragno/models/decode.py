@@ -26,15 +26,29 @@ class Proposals:
         side (Tensor[K]): square side s (m, >= 0).
         score (Tensor[K]): sigmoid of the heatmap logit, in (0, 1).
         label (Tensor[K], long): class index (heatmap channel).
+        box (Tensor[K, 7] | None): a second stage's oriented box (x, y, z, l, w, h, yaw) of each
+            proposal (``ragno.models.two_stage``), whose BEV square ``center`` / ``side`` are; None
+            for the RPN's squares.
     """
 
     center: Tensor
     side: Tensor
     score: Tensor
     label: Tensor
+    box: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.score.shape[0])
+
+    def select(self, index: Tensor | slice) -> "Proposals":
+        """The rows ``index`` (a mask, indices or a slice) selects, every field (``box`` too)."""
+        return Proposals(self.center[index], self.side[index], self.score[index], self.label[index],
+                         None if self.box is None else self.box[index])  # fmt: skip
+
+    def to(self, device: torch.device | str) -> "Proposals":
+        """Every tensor on ``device``."""
+        return Proposals(self.center.to(device), self.side.to(device), self.score.to(device), self.label.to(device),
+                         None if self.box is None else self.box.to(device))  # fmt: skip
 
     @property
     def bev_boxes(self) -> Tensor:

@@ -18,6 +18,8 @@ Boxes of different labels never suppress each other (class-aware NMS) when ``lab
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor
 
@@ -47,24 +49,29 @@ def nms(
     valid: Tensor | None = None,
     labels: Tensor | None = None,
     max_rounds: int | None = None,
+    iou_fn: Callable[[Tensor], Tensor] | None = None,
 ) -> Tensor:
     """Exact greedy NMS of a batch of box sets (module docstring).
 
     Args:
-        boxes (Tensor[B, N, 4]): (x_min, y_min, x_max, y_max) per set, any order.
+        boxes (Tensor[B, N, 4]): (x_min, y_min, x_max, y_max) per set, any order; with ``iou_fn``
+            Tensor[B, N, D], any box code ``iou_fn`` reads.
         scores (Tensor[B, N]): higher first; equal scores go to the lower index (a stable sort).
         iou_threshold: a box is suppressed by a kept, higher-scored box whose IoU with it is
             strictly greater than this.
         valid (Tensor[B, N], bool): padding rows (False) are neither kept nor suppress anything.
         labels (Tensor[B, N], long): boxes of different labels do not suppress each other.
         max_rounds: stop after this many rounds (None: until the fixed point, at most N rounds).
+        iou_fn: Tensor[B, N, D] -> Tensor[B, N, N], the IoU of every pair of a set (default:
+            ``pairwise_iou`` of axis-aligned boxes; rotated boxes: ``pointpillars_rot.rotated_nms``).
 
     Returns:
         keep (Tensor[B, N], bool), in the input order.
     """
     B, N = scores.shape
-    if boxes.shape != (B, N, 4):
-        raise ValueError(f"nms: boxes must be [B, N, 4] for scores [B, N] = {(B, N)}, got {tuple(boxes.shape)}")
+    width = 4 if iou_fn is None else boxes.shape[-1]
+    if boxes.shape != (B, N, width):
+        raise ValueError(f"nms: boxes must be [B, N, {width}] for scores [B, N] = {(B, N)}, got {tuple(boxes.shape)}")
     if valid is None:
         valid = torch.ones(B, N, dtype=torch.bool, device=scores.device)
     if N == 0:
@@ -72,9 +79,9 @@ def nms(
     # Sort by decreasing score, padding last; equal scores keep their input order.
     key = torch.where(valid, scores.float(), torch.full_like(scores, -float("inf"), dtype=torch.float32))
     order = torch.sort(key, dim=1, descending=True, stable=True).indices  # [B, N]
-    sb = boxes.gather(1, order[..., None].expand(B, N, 4))
+    sb = boxes.gather(1, order[..., None].expand(B, N, width))
     sv = valid.gather(1, order)
-    sup = pairwise_iou(sb.float()) > float(iou_threshold)  # [B, N, N]: i would suppress j
+    sup = (pairwise_iou if iou_fn is None else iou_fn)(sb.float()) > float(iou_threshold)  # [B, N, N]: i would suppress j
     if labels is not None:
         sl = labels.gather(1, order)
         sup &= sl[:, :, None] == sl[:, None, :]

@@ -125,6 +125,56 @@ class PillarBackbone(nn.Module):
         return torch.cat(ups, dim=1)
 
 
+def pillar_backbone(
+    encoder: nn.Module | None, grid: BEVGrid, width: int, layer_nums: Sequence[int], layer_strides: Sequence[int],
+    upsample_strides: Sequence[int],
+) -> PillarBackbone:
+    """The original 2D backbone of width C = ``width`` (blocks C, 2C, 4C, upsampled to 2C each) on
+    ``encoder``'s features, checked against the grid's output stride.
+
+    Raises:
+        ConfigError: no LiDAR encoder with features, or a grid whose output stride is not the head's.
+    """
+    if encoder is None or not hasattr(encoder, "out_channels") or int(encoder.out_channels) < 1:
+        raise ConfigError("arch=pointpillars needs a LiDAR voxel encoder with features (encoder=pfn)")
+    w = int(width)
+    widths, up = (w, 2 * w, 4 * w), (2 * w,) * len(layer_nums)
+    backbone = PillarBackbone(encoder.out_channels, layer_nums, layer_strides, widths, upsample_strides, up)
+    if grid.out_stride != backbone.out_stride:
+        stride = int(backbone.out_stride)
+        raise ConfigError(f"arch=pointpillars: voxel.out_stride must be the head's stride {stride}, got {grid.out_stride}")
+    return backbone
+
+
+def finish_head(net: nn.Module, pre_nms: int, nms_iou: float, bn_momentum: float) -> None:
+    """Check the decoding options and set every batch norm's momentum (the encoder's too).
+
+    Raises:
+        ConfigError: pre_nms < 1, nms_iou outside [0, 1] or bn_momentum outside (0, 1].
+    """
+    if int(pre_nms) < 1 or not 0.0 <= float(nms_iou) <= 1.0:
+        raise ConfigError(f"arch options pre_nms must be >= 1 and nms_iou in [0, 1], got {pre_nms}, {nms_iou}")
+    if not 0.0 < float(bn_momentum) <= 1.0:
+        raise ConfigError(f"arch option bn_momentum must be in (0, 1], got {bn_momentum}")
+    for m in net.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.momentum = float(bn_momentum)
+
+
+def bev_features(encoder: nn.Module, backbone: PillarBackbone, grid: BEVGrid, batch: Batch) -> Tensor:
+    """Pillar features scattered to BEV and through the backbone: Tensor[B, C, NXo, NYo]. A grid that
+    is not a multiple of the backbone's stride is padded with empty cells at its far edges (x max,
+    y max) and the output cropped back to the grid's output cells."""
+    feats = encoder(batch)  # [V, C]
+    bev = scatter_to_bev(feats, batch.voxel_coords, batch.size, grid.nx, grid.ny)
+    s = backbone.total_stride
+    pad_x, pad_y = -grid.nx % s, -grid.ny % s
+    if pad_x or pad_y:
+        bev = F.pad(bev, (0, pad_y, 0, pad_x))
+    H, W = grid.out_shape
+    return backbone(bev)[:, :, :H, :W]
+
+
 class PointPillars(nn.Module):
     """PointPillars with square anchors: ``Batch`` -> ``AnchorOutput``; ``decode`` -> ``Proposals``.
 
@@ -165,17 +215,8 @@ class PointPillars(nn.Module):
         bn_momentum: float = 0.01,
     ) -> None:
         super().__init__()
-        if encoder is None or not hasattr(encoder, "out_channels") or int(encoder.out_channels) < 1:
-            raise ConfigError("arch=pointpillars needs a LiDAR voxel encoder with features (encoder=pfn)")
-        w = int(width)
         self.encoder = encoder
-        self.backbone = PillarBackbone(
-            encoder.out_channels, layer_nums, layer_strides, (w, 2 * w, 4 * w), upsample_strides, (2 * w,) * len(layer_nums)
-        )
-        if grid.out_stride != self.backbone.out_stride:
-            raise ConfigError(
-                f"arch=pointpillars: voxel.out_stride must be the head's stride {int(self.backbone.out_stride)}, got {grid.out_stride}"
-            )
+        self.backbone = pillar_backbone(encoder, grid, width, layer_nums, layer_strides, upsample_strides)
         spec = anchor_spec(list(classes), anchors)
         self.grid = grid
         self.classes = tuple(classes)
@@ -195,14 +236,8 @@ class PointPillars(nn.Module):
         nn.init.normal_(self.box_head.weight, std=1e-3)
         nn.init.zeros_(self.box_head.bias)
         self.pre_nms, self.nms_iou, self.min_score = int(pre_nms), float(nms_iou), float(min_score)
-        if self.pre_nms < 1 or not 0.0 <= self.nms_iou <= 1.0:
-            raise ConfigError(f"arch options pre_nms must be >= 1 and nms_iou in [0, 1], got {pre_nms}, {nms_iou}")
         self.num_classes = len(self.classes)
-        if not 0.0 < float(bn_momentum) <= 1.0:
-            raise ConfigError(f"arch option bn_momentum must be in (0, 1], got {bn_momentum}")
-        for m in self.modules():
-            if isinstance(m, nn.modules.batchnorm._BatchNorm):
-                m.momentum = float(bn_momentum)
+        finish_head(self, pre_nms, nms_iou, bn_momentum)
 
     @property
     def anchors(self) -> AnchorSet:
@@ -210,17 +245,8 @@ class PointPillars(nn.Module):
 
     def forward(self, batch: Batch) -> AnchorOutput:
         """Raw predictions: class logits Tensor[B, A, NXo, NYo], box deltas Tensor[B, A, 3, NXo, NYo]."""
-        feats = self.encoder(batch)  # [V, C]
-        bev = scatter_to_bev(feats, batch.voxel_coords, batch.size, self.grid.nx, self.grid.ny)
-        # A grid that is not a multiple of the backbone's stride is padded with empty cells at its far
-        # edges (x max, y max) and the output cropped back to the grid's output cells.
-        s = self.backbone.total_stride
-        pad_x, pad_y = -self.grid.nx % s, -self.grid.ny % s
-        if pad_x or pad_y:
-            bev = F.pad(bev, (0, pad_y, 0, pad_x))
-        H, W = self.grid.out_shape
-        x = self.backbone(bev)[:, :, :H, :W]
-        B = x.shape[0]
+        x = bev_features(self.encoder, self.backbone, self.grid, batch)
+        B, (H, W) = x.shape[0], self.grid.out_shape
         return AnchorOutput(cls=self.cls_head(x), box=self.box_head(x).reshape(B, self.num_anchors, 3, H, W), anchors=self.anchors)
 
     def decode(self, out: AnchorOutput, grid: BEVGrid | None = None, top_k: int = 20) -> list[Proposals]:

@@ -147,7 +147,8 @@ def gather_points(
     """
     R, dev = len(rois), points.device
     if points.shape[0] == 0 or R == 0:
-        return points.new_zeros(R, num, points.shape[1]), torch.zeros(R, num, dtype=torch.bool, device=dev), torch.zeros(R, dtype=torch.long, device=dev)
+        none = torch.zeros(R, num, dtype=torch.bool, device=dev)
+        return points.new_zeros(R, num, points.shape[1]), none, torch.zeros(R, dtype=torch.long, device=dev)
     order = torch.argsort(point_sample, stable=True)
     pts, smp = points[order], point_sample[order]
     num_samples = int(max(int(smp.max()), int(rois.sample.max()) if R else 0)) + 1
@@ -202,7 +203,8 @@ class PointRefiner(nn.Module):
         if missing:
             raise ConfigError(f"refine.mean_boxes has no mean box (l, w, h, z) for class {missing[0]!r}")
         if margin < 1.0 or num_points < 1 or heading_bins < 1:
-            raise ConfigError(f"refine: margin >= 1, num_points >= 1 and heading_bins >= 1 needed, got {margin}, {num_points}, {heading_bins}")
+            raise ConfigError(f"refine: margin >= 1, num_points >= 1 and heading_bins >= 1 needed, got {margin}, {num_points}, "
+                              f"{heading_bins}")  # fmt: skip
         self.classes = tuple(classes)
         self.num_points, self.margin, self.heading_bins = int(num_points), float(margin), int(heading_bins)
         self.context_channels = int(context_channels)

@@ -43,6 +43,7 @@ from ragno.data.kitti import KittiReader, parse_calib
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
 from ragno.errors import CheckpointError, ConfigError, DataError
+from ragno.evaluation.export import box_cuboids, camera_transform, image_boxes, kitti_objects
 from ragno.evaluation.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
 from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.evaluation.results import FolderRead, detections_to_proposals, read_folder, result_folders
@@ -50,6 +51,7 @@ from ragno.models.decode import Proposals
 from ragno.runtime.console import wide_console
 from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.runtime.threads import apply_cpu_threads
+from ragno.structures import ProcessedSample
 from ragno.tasks.train import run_dir, write_json
 
 #: The paper's test layer counts for a 64-layer sensor, as fractions of the sensor's layers.
@@ -75,6 +77,8 @@ class EvalRow:
     # results= rows: the KITTI BEV AP on rotated boxes (``kitti_summary``), frames of the split
     # without a result file (no detections), detections centred outside the search space and of other types
     kitti: dict[str, Any] | None = None
+    # the same for KITTI's 3D AP (results= rows, and checkpoints with a second stage's boxes)
+    kitti3d: dict[str, Any] | None = None
     missing_frames: int = 0
     outside: int = 0
     other_types: int = 0
@@ -201,6 +205,10 @@ def evaluate_model(
     task = progress.add_task(f"{name} @ {layers or 'all'} layers", total=len(dataset)) if progress else None
     batches = loader(dataset, int(cfg.eval.batch_size), int(cfg.eval.num_workers))
     frames = points = 0
+    # KITTI's measures for a second stage's boxes, on KITTI-layout data (the label files' objects)
+    kitti = isinstance(reader, KittiReader) and flag(cfg.eval.get("kitti", True), "eval.kitti")
+    gt_frames: list[KittiFrameObjects] = []
+    det_frames: list[KittiFrameObjects] = []
     for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision), times):
         if not all(it.sample.has_labels for it in items):
             missing = [it.sample.info.frame_id for it in items if not it.sample.has_labels]
@@ -215,11 +223,19 @@ def evaluate_model(
                 cameras[cam].update([props[i]], [boxes[i]], [batch.dontcare[i]], batch.lidar_to_image[i : i + 1])
                 frames_per_camera[cam] = frames_per_camera.get(cam, 0) + 1
                 points_per_camera[cam] = points_per_camera.get(cam, 0) + int(items[i].sample.points.shape[0])
+        if kitti and all(p.box is not None for p in props):
+            for it, p in zip(items, props):
+                fid = it.sample.info.frame_id
+                objects, _, _ = reader.labels(fid, parse_calib(reader.files(fid)["calib"]))
+                gt_frames.append(KittiFrameObjects.from_objects(objects))
+                det_frames.append(refined_objects(it, p, classes))
         frames += batch.size
         points += sum(int(it.sample.points.shape[0]) for it in items)
         if progress is not None:
             progress.advance(task, batch.size)
     row = _row(total.compute_result(), name, model.path, layers, trim, "all", frames, points)
+    if det_frames and len(det_frames) == frames:
+        row.kitti, row.kitti3d = kitti_measures(gt_frames, det_frames, classes)
     cam_rows = [
         _row(cameras[c].compute_result(), name, model.path, layers, trim, c, frames_per_camera[c], points_per_camera[c])
         for c in sorted(cameras)
@@ -294,13 +310,28 @@ def evaluate_results(
     row.num_det = kept_dets
     row.missing_frames, row.outside, row.other_types = len(read.missing), outside, other
     if kitti:
-        row.kitti = kitti_summary(kitti_bev_ap(gt_frames, det_frames, classes=classes))
+        row.kitti, row.kitti3d = kitti_measures(gt_frames, det_frames, classes)
     return row
+
+
+def kitti_measures(gt_frames: Sequence[KittiFrameObjects], det_frames: Sequence[KittiFrameObjects],
+                   classes: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    """KITTI's BEV and 3D AP (``kitti_summary`` each) of the frames' detections."""
+    return tuple(kitti_summary(kitti_bev_ap(gt_frames, det_frames, classes=classes, metric=m)) for m in ("bev", "3d"))  # type: ignore[return-value]
+
+
+def refined_objects(item: ProcessedSample, props: Proposals, classes: Sequence[str]) -> KittiFrameObjects:
+    """A second stage's boxes of one sample as KITTI detections (camera frame, 2D boxes projected), as
+    ``ragno predict`` writes them."""
+    s = item.sample
+    cuboids = box_cuboids(props)
+    cuboids = cuboids.replace(box2d=image_boxes(cuboids, s.lidar_to_image, s.image_hw))
+    return KittiFrameObjects.from_objects(kitti_objects(cuboids, classes, camera_transform(s.info)))
 
 
 def _take(p: Proposals, index: Any) -> Proposals:
     """The proposals ``index`` (a mask or a slice) selects, in their order."""
-    return Proposals(p.center[index], p.side[index], p.score[index], p.label[index])
+    return p.select(index)
 
 
 def kitti_summary(res: Any) -> dict[str, Any]:
@@ -314,9 +345,15 @@ def kitti_summary(res: Any) -> dict[str, Any]:
     }
 
 
-def kitti_table(rows: Sequence[EvalRow], classes: Sequence[str], interpolation: str) -> Table:
-    """KITTI's BEV AP (%) of the ``results=`` rows: a column per class and difficulty, and the mean at moderate."""
-    table = Table(title=f"KITTI BEV AP|{interpolation.upper()} on rotated boxes (%; IoU 0.7 Car, 0.5 Pedestrian and Cyclist)")
+#: EvalRow fields of KITTI's measures, their names in titles and their files (eval_<stem>.csv / .png).
+KITTI_MEASURES: tuple[tuple[str, str, str], ...] = (("kitti", "BEV", "kitti"), ("kitti3d", "3D", "kitti3d"))
+
+
+def kitti_table(rows: Sequence[EvalRow], classes: Sequence[str], interpolation: str, key: str = "kitti") -> Table:
+    """KITTI's BEV (``key`` "kitti") or 3D ("kitti3d") AP (%) of the rows that have it: a column per class
+    and difficulty, and the mean at moderate."""
+    what = dict((k, m) for k, m, _ in KITTI_MEASURES)[key]
+    table = Table(title=f"KITTI {what} AP|{interpolation.upper()} on rotated boxes (%; IoU 0.7 Car, 0.5 Pedestrian and Cyclist)")
     table.add_column("layers", justify="right")
     table.add_column("detector")
     for c in classes:
@@ -324,26 +361,28 @@ def kitti_table(rows: Sequence[EvalRow], classes: Sequence[str], interpolation: 
             table.add_column(f"{c} {d}", justify="right")
     table.add_column("mAP mod.", justify="right")
     for r in rows:
-        if r.kitti is None:
+        k = getattr(r, key)
+        if k is None:
             continue
-        cells = [_pct(r.kitti["ap"][c][d][interpolation]) for c in classes for d in ("easy", "moderate", "hard")]
-        table.add_row("all" if r.layers is None else str(r.layers), r.model, *cells, _pct(r.kitti["mean"]["moderate"][interpolation]))
+        cells = [_pct(k["ap"][c][d][interpolation]) for c in classes for d in ("easy", "moderate", "hard")]
+        table.add_row("all" if r.layers is None else str(r.layers), r.model, *cells, _pct(k["mean"]["moderate"][interpolation]))
     return table
 
 
-def _kitti_csv_text(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
+def _kitti_csv_text(rows: Sequence[EvalRow], classes: Sequence[str], key: str = "kitti") -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["detector", "layers", "class", "difficulty", "AP_R40", "AP_R11", "num_gt", "folder"])
     for r in rows:
-        if r.kitti is None:
+        k = getattr(r, key)
+        if k is None:
             continue
         for c in (*classes, "mAP"):
             for d in ("easy", "moderate", "hard"):
                 if c == "mAP":
-                    v, n = r.kitti["mean"][d], ""
+                    v, n = k["mean"][d], ""
                 else:
-                    v, n = r.kitti["ap"][c][d], r.kitti["num_gt"][c][d]
+                    v, n = k["ap"][c][d], k["num_gt"][c][d]
                 w.writerow([r.model, "" if r.layers is None else r.layers, c, d, f"{v['r40']:.6f}", f"{v['r11']:.6f}", n, r.checkpoint])
     return buf.getvalue()
 
@@ -475,9 +514,10 @@ def run(cfg: DictConfig) -> EvalReport:
             notes.append(f"{r.other_types} detections of other types left out")
         if notes:
             console.print(f"{r.model} @ {r.layers or 'all'} layers ({r.checkpoint}): " + "; ".join(notes))
-    kitti_rows = [r for r in report.rows if r.kitti is not None]
-    for interp in ("r40", "r11") if kitti_rows else ():
-        console.print(kitti_table(kitti_rows, classes, interp))
+    for key, _, _ in KITTI_MEASURES:
+        kitti_rows = [r for r in report.rows if getattr(r, key) is not None]
+        for interp in ("r40", "r11") if kitti_rows else ():
+            console.print(kitti_table(kitti_rows, classes, interp, key))
     if report.camera_rows:
         for n in layers:
             sub = [r for r in report.camera_rows if r.layers == n]
@@ -487,16 +527,20 @@ def run(cfg: DictConfig) -> EvalReport:
     write_text_atomic(out / "eval.csv", _csv_text(report.rows, classes))
     if report.camera_rows:
         write_text_atomic(out / "eval_cameras.csv", _csv_text(report.camera_rows, classes))
-    if kitti_rows:
-        write_text_atomic(out / "eval_kitti.csv", _kitti_csv_text(kitti_rows, classes))
+    for key, what, stem in KITTI_MEASURES:
+        kitti_rows = [r for r in report.rows if getattr(r, key) is not None]
+        if not kitti_rows:
+            continue
+        write_text_atomic(out / f"eval_{stem}.csv", _kitti_csv_text(kitti_rows, classes, key))
         kfig = {r.model: {c: {} for c in (*classes, "mAP")} for r in kitti_rows if r.layers is not None}
         for r in kitti_rows:
             if r.layers is not None:
+                k = getattr(r, key)
                 for c in classes:
-                    kfig[r.model][c][r.layers] = r.kitti["ap"][c]["moderate"]["r40"]
-                kfig[r.model]["mAP"][r.layers] = r.kitti["mean"]["moderate"]["r40"]
+                    kfig[r.model][c][r.layers] = k["ap"][c]["moderate"]["r40"]
+                kfig[r.model]["mAP"][r.layers] = k["mean"]["moderate"]["r40"]
         if kfig:
-            ap_by_layers(kfig, [*classes, "mAP"], out / "eval_kitti.png", title="KITTI BEV AP|R40, moderate, rotated boxes",
+            ap_by_layers(kfig, [*classes, "mAP"], out / f"eval_{stem}.png", title=f"KITTI {what} AP|R40, moderate, rotated boxes",
                          xlabel="laser layers at test time")
     fig = figure_data(report.rows, classes)
     if fig:

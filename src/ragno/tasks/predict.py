@@ -124,7 +124,7 @@ def layers_description(layers: int | None, trim: str) -> str:
 def keep_scores(props: Proposals, min_score: float) -> Proposals:
     """The proposals scoring at least ``min_score`` (still by decreasing score)."""
     keep = props.score >= min_score
-    return Proposals(center=props.center[keep], side=props.side[keep], score=props.score[keep], label=props.label[keep])
+    return props.select(keep)
 
 
 def gt_in_model_classes(boxes: Boxes, data_classes: tuple[str, ...], model_classes: tuple[str, ...]) -> Boxes:

@@ -1,0 +1,3 @@
+# No second stage: the RPN's axis-aligned squares are the output (the paper's presets' default).
+name: none
+_target_: null

@@ -1,0 +1,131 @@
+"""R-AGNO-RPN with the second stage (ragno.models.two_stage): BEV context sampling, the batch's
+points, the joint module on hand-made samples, and `ragno train refine=points` from the command line."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from conftest import tiny_data_overrides
+
+from ragno.compose.module import RPNModule, model_components
+from ragno.data.grid import BEVGrid
+from ragno.models.losses import RPNLoss
+from ragno.models.refine import PointRefiner
+from ragno.models.rpn import build_rpn
+from ragno.models.two_stage import TwoStage, TwoStageLoss, sample_bev
+
+from factories import fake_datamodule
+
+GRID = BEVGrid(cell=0.5, out_stride=4)  # 25 x 25 output cells of 2 m
+CLASSES = ("Car", "Pedestrian", "Cyclist")
+
+
+def test_sample_bev_is_bilinear_on_cell_centres():
+    grid = BEVGrid(x_range=(0.0, 8.0), y_range=(-4.0, 4.0), cell=0.5, out_stride=4)  # 4 x 4 cells of 2 m
+    ix, iy = torch.meshgrid(torch.arange(4.0), torch.arange(4.0), indexing="ij")
+    feats = torch.stack([ix, iy])[None].repeat(2, 1, 1, 1)  # channel 0 = ix, channel 1 = iy
+    feats[1] *= 10
+    center = torch.tensor([[1.0, -3.0], [2.0, -2.0], [5.0, 1.0], [100.0, 0.0]])  # cell (0, 0), between, cell (2, 2), off
+    out = sample_bev(feats, grid, center, torch.tensor([0, 0, 1, 0]))
+    assert out[0].tolist() == [0.0, 0.0]
+    assert out[1].tolist() == [0.5, 0.5]
+    assert out[2].tolist() == [20.0, 20.0]
+    assert out[3].tolist() == [3.0, 1.5]  # the edge repeats: ix clamped to 3, iy 1.5
+
+
+def test_batch_carries_every_samples_points():
+    dm = fake_datamodule(GRID, n=4, batch_size=2)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    assert batch.points.shape[1] == 4 and batch.points.shape[0] == batch.point_sample.shape[0]
+    assert set(batch.point_sample.tolist()) == {0, 1}
+    assert bool((batch.point_sample[1:] >= batch.point_sample[:-1]).all())  # sample after sample
+
+
+def two_stage_module(width: int = 16) -> RPNModule:
+    rpn = build_rpn("none", "ndt", "none", merge="softmax", width=width, grid=GRID)
+    refiner = PointRefiner(CLASSES, context_channels=tuple(rpn.fusion.out_channels)[-1], num_points=32, width=16)
+    net = TwoStage(rpn, refiner, GRID, top_k=10, jitter=4)
+    return RPNModule(net, GRID, loss=TwoStageLoss(RPNLoss(), refiner), lr=3e-3, one_cycle=False)
+
+
+def test_joint_training_lowers_both_losses_and_decodes_boxes():
+    L.seed_everything(0)
+    module = two_stage_module()
+    assert {"rpn", "refine", "encoder"} <= set(model_components(module.model))
+    dm = fake_datamodule(GRID, n=4)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    torch.manual_seed(1)
+    with torch.no_grad():
+        before = module.loss(module.model(batch), batch)
+    trainer = L.Trainer(max_steps=60, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, limit_val_batches=0, accelerator="cpu")  # fmt: skip
+    trainer.fit(module, datamodule=dm)
+    assert "train/refine_total" in trainer.callback_metrics and "train/refine_iou" in trainer.callback_metrics
+    torch.manual_seed(1)
+    with torch.no_grad():
+        after = module.loss(module.model(batch), batch)
+    assert float(after.refine.total) < 0.5 * float(before.refine.total)
+    assert float(after.cls) < float(before.cls)
+    module.eval()
+    with torch.no_grad():
+        out = module.model(batch)
+        props = module.propose(out, top_k=5)
+        again = module.propose(module.model(batch), top_k=5)
+    assert len(props) == batch.size
+    for p, q in zip(props, again):
+        assert p.box is not None and p.box.shape == (len(p), 7) and len(p) <= 5
+        assert bool((p.score[1:] <= p.score[:-1]).all())
+        assert torch.allclose(p.side, torch.hypot(p.box[:, 3], p.box[:, 4]))
+        assert torch.equal(p.center, p.box[:, :2])
+        assert torch.equal(p.box, q.box)  # evaluation is deterministic
+        assert bool((p.box[:, 6].abs() <= math.pi + 1e-6).all())
+
+
+def test_two_stage_needs_an_rpn_with_a_pyramid():
+    refiner = PointRefiner(CLASSES)
+    with pytest.raises(TypeError, match="pyramid"):
+        TwoStage(torch.nn.Linear(2, 2), refiner, GRID)
+
+
+@pytest.mark.slow
+def test_ragno_train_refine_points_then_eval(tiny_synthetic_root: Path, tmp_path: Path):
+    from ragno.cli import main
+
+    run = tmp_path / "run"
+    rc = main(["train", *tiny_data_overrides(tiny_synthetic_root), "net.width=8", "trainer.max_epochs=1", "model=3d_all",
+               "refine=points", "refine.width=16", "refine.num_points=32", "trainer.enable_progress_bar=false",
+               "trainer.enable_model_summary=false", "trainer.log_every_n_steps=1", f"hydra.run.dir={run}"])  # fmt: skip
+    assert rc == 0
+    ckpt = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert any(k.startswith("model.refiner.") for k in ckpt["state_dict"]) and ckpt["ragno"]["config"]["refine"]["name"] == "points"
+    header = (run / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert "train/refine_total" in header
+    data = [*tiny_data_overrides(tiny_synthetic_root), "split=train"]
+    out = tmp_path / "eval"
+    assert main(["eval", f"ckpt={run}", *data, "eval.layers=null", "eval.topk=50", f"hydra.run.dir={out}"]) == 0
+    row = json.loads((out / "eval.json").read_text())["rows"][0]
+    assert row["kitti"] is not None and row["kitti3d"] is not None  # KITTI's BEV and 3D AP of the refined boxes
+    assert row["kitti3d"]["num_gt"] == row["kitti"]["num_gt"] and row["kitti"]["num_gt"]["Car"]["moderate"] > 0
+    assert (out / "eval_kitti3d.csv").is_file() and (out / "eval_kitti.csv").is_file()
+    # predict writes the refined boxes as full KITTI label lines; scoring them with results= gives the same
+    pred = tmp_path / "predict"
+    assert main(["predict", f"ckpt={run}", *data, "top_k=50", f"hydra.run.dir={pred}"]) == 0
+    lines = [ln.split() for f in sorted((pred / "predictions" / "train").glob("*.txt")) for ln in f.read_text().splitlines()]
+    assert lines and all(len(ln) == 16 for ln in lines)
+    assert len({ln[14] for ln in lines}) > 1  # rotation_y: the boxes' own headings, not the squares' 0
+    res = tmp_path / "results"
+    assert main(["eval", f"results={pred / 'predictions' / 'train'}", *data, f"hydra.run.dir={res}"]) == 0
+    got = json.loads((res / "eval.json").read_text())["rows"][0]
+    for key in ("kitti", "kitti3d"):
+        assert got[key]["num_gt"] == row[key]["num_gt"]
+        for c, by_d in row[key]["ap"].items():
+            for d, v in by_d.items():
+                a, b = v["r40"], got[key]["ap"][c][d]["r40"]
+                assert (math.isnan(a) and math.isnan(b)) or abs(a - b) < 1e-6, (key, c, d, a, b)
