@@ -56,3 +56,18 @@ def test_bench_model_compile_reports_compile_times_and_counts_the_same_flops(mon
     assert "compile_s" not in eager and "components" in eager and "components" not in r
     for k in ("forward_crop", "forward_backward_crop", "forward_full"):
         assert r["flops"][k]["flops"] == eager["flops"][k]["flops"]
+
+
+def test_bench_model_times_a_second_stage_as_its_own_component():
+    with initialize_config_module("ragno.conf", version_base="1.3"):
+        cfg = compose("bench_model", overrides=["model=3d_all", "refine=points", "refine.width=16", "refine.num_points=32",
+                                                "net.width=8", "voxel.cell=0.5", "bench.repeats=1", "bench.voxels=500",
+                                                "bench.full=[64,96]", "bench.crop=[64,64]", "bench.limit_matmul=64",
+                                                "bench.limit_conv=[8,16,16]"])  # fmt: skip
+    r = run(cfg)
+    assert set(r["parameters_by_part"]) == {"rpn", "refiner"} and r["parameters_by_part"]["refiner"] > 0
+    rows = {row["name"]: row for row in r["components"]["rows"]}
+    assert rows["refiner"]["seconds"] > 0 and rows["rpn"]["seconds"] > 0  # the stage's share of a full frame
+    assert rows["refiner"]["parameters"] == r["parameters_by_part"]["refiner"]
+    batch = random_batch(grid_from_config(cfg), (16, 16), 500, 3, "cpu")
+    assert batch.points.shape[0] == int(batch.voxel_num_points.sum()) and (batch.point_sample == 0).all()

@@ -45,7 +45,8 @@ from ragno.structures import Batch, Boxes
 def random_batch(
     grid: BEVGrid, hw: tuple[int, int], voxels: int, num_classes: int, device: str, seed: int = 0, max_group: int | None = None
 ) -> Batch:
-    """One sample of ``voxels`` random distinct cells with NDT-like features and targets of zeros.
+    """One sample of ``voxels`` random distinct cells with NDT-like features, their points (``points``,
+    uniform in each cell's column, as many as its count) and targets of zeros.
 
     ``max_group``: also ``grouped_points`` [V, max_group, 4] / ``grouped_mask`` with each voxel's
     first min(count, max_group) points uniform in its column (z in [-2, 0] m, intensity in [0, 1]).
@@ -71,6 +72,12 @@ def random_batch(
         grouped[..., 1] = yc[:, None] + (grouped[..., 1] - 0.5) * grid.cell
         grouped[..., 2] = grouped[..., 2] * 2 - 2
         grouped = grouped * grouped_mask[..., None]
+    # the points themselves (for a second stage): each voxel's count, uniform in its column
+    cell_of = torch.repeat_interleave(torch.arange(v), num_points)
+    points = torch.rand(cell_of.numel(), 4, generator=g)
+    points[:, 0] = xc[cell_of] + (points[:, 0] - 0.5) * grid.cell
+    points[:, 1] = yc[cell_of] + (points[:, 1] - 0.5) * grid.cell
+    points[:, 2] = points[:, 2] * 2 - 2
     batch = Batch(
         images=torch.rand(1, 3, h, w, generator=g),
         image_sizes=torch.tensor([[h, w]]),
@@ -87,6 +94,8 @@ def random_batch(
         heatmap=torch.zeros(1, num_classes, nx, ny),
         regression=torch.zeros(1, 3, nx, ny),
         positive=torch.zeros(1, nx, ny, dtype=torch.bool),
+        points=points,
+        point_sample=torch.zeros(points.shape[0], dtype=torch.long),
     )
     return batch.to(device)
 
@@ -162,20 +171,20 @@ def run(cfg: DictConfig, limits: dict[str, Any] | None = None) -> dict[str, Any]
     ``limits``: the machine's FLOP/s limits measured before (``limits_from_config``; ``compare`` reuses
     the first preset's); None measures them here when ``bench.flops`` is on.
     """
-    from ragno.compose.build import build_network
+    from ragno.compose.build import build_network, with_refine
 
     b = cfg.bench
     if b.threads is not None:
         torch.set_num_threads(int(b.threads))
     device = str(b.device)
     grid = grid_from_config(cfg)
-    net = build_network(cfg).to(device)
+    net, loss = with_refine(cfg, build_network(cfg), instantiate(cfg.loss))  # refine=points: the two-stage network
+    net = net.to(device)
     compiled = bool(b.get("compile", False))
     channels_last = channels_last_choice(b.channels_last, "bench.channels_last", device.split(":")[0])
     prepare_network(net, channels_last=channels_last, compile=compiled)
     params = {k: sum(p.numel() for p in m.parameters()) for k, m in net.named_children()}
     amp = torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if str(b.precision) == "bf16" else nullcontext()
-    loss = instantiate(cfg.loss)
     nc = len(cfg.data.classes)
     group = cfg.voxel.get("max_group")
     crop = random_batch(grid, tuple(b.crop), int(b.voxels), nc, device, max_group=group)

@@ -113,7 +113,7 @@ def build_module(cfg: DictConfig) -> RPNModule:
     _check_loss(network, loss, cfg)
     if isinstance(loss, RPNLoss):  # the loss compares sides in the code the regression head uses
         loss.size = str(cfg.net.get("size", "linear"))
-    network, loss = _refine(cfg, network, loss)
+    network, loss = with_refine(cfg, network, loss)
     frozen = _frozen(cfg)
     try:
         module = _rpn_module(cfg, network, loss, classes, frozen)
@@ -151,7 +151,7 @@ def _rpn_module(cfg: DictConfig, network: nn.Module, loss: nn.Module, classes: t
     )
 
 
-def _refine(cfg: DictConfig, network: nn.Module, loss: nn.Module) -> tuple[nn.Module, nn.Module]:
+def with_refine(cfg: DictConfig, network: nn.Module, loss: nn.Module) -> tuple[nn.Module, nn.Module]:
     """``refine``: the network and loss unchanged (refine=none), or wrapped with the second stage
     (``ragno.models.two_stage``, conf/refine/points.yaml)."""
     node = cfg.get("refine")
