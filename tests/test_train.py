@@ -219,6 +219,20 @@ def test_bf16_autocast_and_channels_last_run(kitti_root: Path, tmp_path: Path) -
     assert metrics["train/loss"] == metrics["train/loss"]  # finite, not NaN
 
 
+def test_last_checkpoint_holds_the_final_epoch_when_validation_is_sparse(kitti_root: Path, tmp_path: Path) -> None:
+    """3 epochs validated every 2nd: last.ckpt is the third epoch's, not the second's (the one validated)."""
+    rc = main([
+        "train", *cheap(kitti_root), *kitti_split_overrides(kitti_root, tmp_path / "data", train=4, val=2),
+        "trainer.max_epochs=3", "trainer.check_val_every_n_epoch=2", "trainer.limit_train_batches=1",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ])  # fmt: skip
+    assert rc == 0
+    last = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert last["epoch"] == 2 and last["global_step"] == 3
+    best = torch.load(tmp_path / "run" / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
+    assert best["epoch"] == 1  # the only validation
+
+
 @pytest.mark.slow
 def test_sweep_with_ddp_spawn_works(kitti_root: Path, tmp_path: Path) -> None:
     # ddp_spawn forks ranks inside the job instead of re-running the command line: safe in a sweep.

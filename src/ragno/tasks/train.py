@@ -188,8 +188,11 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
         *extra_callbacks,
         RecordProgress(),
         ModelCheckpoint(dirpath=ckdir, filename="best", monitor="val/mAP", mode="max"),
-        # last.ckpt after every epoch: Lightning's save_last only follows a new best one.
-        ModelCheckpoint(dirpath=ckdir, filename="last", monitor=None, save_top_k=1, enable_version_counter=False),
+        # last.ckpt after every training epoch, whether it validated or not (Lightning's save_last only follows
+        # a new best one, and a checkpoint without a monitor waits for a validation when
+        # check_val_every_n_epoch > 1: the last epochs of a run would not be saved).
+        ModelCheckpoint(dirpath=ckdir, filename="last", monitor=None, save_top_k=1, enable_version_counter=False,
+                        save_on_train_epoch_end=True),
         LearningRateMonitor(logging_interval="step"),
     ]
     every = cfg.get("checkpoint_every_n_steps")
