@@ -129,3 +129,35 @@ def test_ragno_train_refine_points_then_eval(tiny_synthetic_root: Path, tmp_path
             for d, v in by_d.items():
                 a, b = v["r40"], got[key]["ap"][c][d]["r40"]
                 assert (math.isnan(a) and math.isnan(b)) or abs(a - b) < 1e-6, (key, c, d, a, b)
+
+
+@pytest.mark.slow
+def test_refined_model_on_nuscenes_data_gets_nuscenes_box_measure(tmp_path: Path):
+    """On nuScenes-layout data (the simulated one: the same reader as data=nuscenes) a refined checkpoint
+    is also scored by nuScenes' detection measure of its boxes."""
+    from ragno.cli import main
+
+    data = ["data=synthetic_nuscenes", f"data.root={tmp_path / 'data'}", "data.frames=4", "data.frames_per_scene=2",
+            "data.val_fraction=0.5", "data.workers=1", "data.sim.surround_width=160", "data.sim.surround_height=90",
+            "data.sim.azimuth_res_deg=0.5", "data.loader.num_workers=0"]  # fmt: skip
+    run = tmp_path / "run"
+    assert main(["train", *data, "model=3d_all", "scale=cpu", "net.width=8", "trainer.max_epochs=1", "refine=points",
+                 "refine.width=16", "refine.num_points=32", "trainer.enable_progress_bar=false",
+                 "trainer.enable_model_summary=false", f"hydra.run.dir={run}"]) == 0  # fmt: skip
+    out = tmp_path / "eval"
+    assert main(["eval", f"ckpt={run}", *data, "split=train", "eval.layers=[32,8]", "eval.topk=40", f"hydra.run.dir={out}"]) == 0
+    rows = json.loads((out / "eval.json").read_text())["rows"]
+    assert [r["layers"] for r in rows] == [32, 8]
+    for r in rows:
+        n = r["nuscenes"]
+        assert r["kitti"] is None and n is not None  # not KITTI-layout data: nuScenes' measure instead
+        assert n["num_gt"]["Car"] == r["num_gt"]["Car"] > 0  # the same ground truth as the paper's measure
+        assert set(n["ap"]["Car"]) == {"0.5", "1", "2", "4"} and 0.0 <= n["class_ap"]["Car"] <= 1.0
+        assert set(n["mean_errors"]) == {"ATE", "ASE", "AOE"}
+    lines = (out / "eval_nuscenes.csv").read_text().splitlines()
+    assert lines[0].startswith("detector,layers,class,AP_0.5m") and len(lines) == 1 + 2 * 3
+    assert (out / "eval_nuscenes.png").is_file()
+    # eval.nuscenes=false leaves it out
+    off = tmp_path / "off"
+    assert main(["eval", f"ckpt={run}", *data, "split=train", "eval.layers=null", "eval.nuscenes=false", f"hydra.run.dir={off}"]) == 0
+    assert json.loads((off / "eval.json").read_text())["rows"][0]["nuscenes"] is None

@@ -40,8 +40,11 @@ eval:
                      # side = w (ragno predict's squares) | auto = side for ragno predict's folders, else diagonal
   results_range: {x: [0.0, 50.0], y: [-25.0, 25.0]}  # results=, paper's measure: the search space (PAPER.md; every ragno
                      # model's grid): ground truth centred outside is ignored, detections centred outside are left out (counted)
-  kitti: true        # results=: also the standard KITTI BEV AP on rotated boxes (IoU 0.7 Car, 0.5 Pedestrian / Cyclist;
-                     # R40 and R11; easy / moderate / hard), ragno.evaluation.kitti_bev
+  kitti: true        # results= and second-stage checkpoints (refine=) on KITTI-layout data: also the standard KITTI BEV
+                     # and 3D AP on rotated boxes (IoU 0.7 Car, 0.5 Pedestrian / Cyclist; R40 and R11; easy / moderate /
+                     # hard), ragno.evaluation.kitti_bev
+  nuscenes: true     # second-stage checkpoints on nuScenes data: also nuScenes' detection AP of the boxes (centre
+                     # distance 0.5 / 1 / 2 / 4 m) and the errors mATE / mASE / mAOE, ragno.evaluation.nuscenes_det
 
 hydra:
   run:

@@ -40,12 +40,14 @@ from ragno.data.build import build_reader, build_targets, build_voxelizer, eval_
 from ragno.data.grid import BEVGrid
 from ragno.data.io import write_text_atomic
 from ragno.data.kitti import KittiReader, parse_calib
+from ragno.data.nuscenes import NuScenesReader
 from ragno.data.pipeline import PipelineDataset
 from ragno.data.trim import eval_trim
 from ragno.errors import CheckpointError, ConfigError, DataError
 from ragno.evaluation.export import box_cuboids, camera_transform, image_boxes, kitti_objects
 from ragno.evaluation.kitti_bev import DIFFICULTIES, KittiFrameObjects, kitti_bev_ap
 from ragno.evaluation.metrics import BEVAveragePrecision
+from ragno.evaluation.nuscenes_det import DIST_THS, TP_ERRORS, FrameBoxes, NuScenesDetResult, nuscenes_ap
 from ragno.evaluation.results import FolderRead, detections_to_proposals, read_folder, result_folders
 from ragno.models.decode import Proposals
 from ragno.runtime.console import wide_console
@@ -79,6 +81,8 @@ class EvalRow:
     kitti: dict[str, Any] | None = None
     # the same for KITTI's 3D AP (results= rows, and checkpoints with a second stage's boxes)
     kitti3d: dict[str, Any] | None = None
+    # nuScenes' detection measure of a second stage's boxes on nuScenes data (``nuscenes_summary``)
+    nuscenes: dict[str, Any] | None = None
     missing_frames: int = 0
     outside: int = 0
     other_types: int = 0
@@ -209,6 +213,10 @@ def evaluate_model(
     kitti = isinstance(reader, KittiReader) and flag(cfg.eval.get("kitti", True), "eval.kitti")
     gt_frames: list[KittiFrameObjects] = []
     det_frames: list[KittiFrameObjects] = []
+    # nuScenes' measure (centre distance) for a second stage's boxes on nuScenes data
+    nus = isinstance(reader, NuScenesReader) and flag(cfg.eval.get("nuscenes", True), "eval.nuscenes")
+    nus_gt: list[FrameBoxes] = []
+    nus_det: list[FrameBoxes] = []
     for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision), times):
         if not all(it.sample.has_labels for it in items):
             missing = [it.sample.info.frame_id for it in items if not it.sample.has_labels]
@@ -229,6 +237,9 @@ def evaluate_model(
                 objects, _, _ = reader.labels(fid, parse_calib(reader.files(fid)["calib"]))
                 gt_frames.append(KittiFrameObjects.from_objects(objects))
                 det_frames.append(refined_objects(it, p, classes))
+        if nus and all(p.box is not None for p in props):
+            nus_gt += [FrameBoxes.of_boxes(b) for b in boxes]
+            nus_det += [FrameBoxes.of_detections(p.box, p.label, p.score) for p in props]
         frames += batch.size
         points += sum(int(it.sample.points.shape[0]) for it in items)
         if progress is not None:
@@ -236,6 +247,8 @@ def evaluate_model(
     row = _row(total.compute_result(), name, model.path, layers, trim, "all", frames, points)
     if det_frames and len(det_frames) == frames:
         row.kitti, row.kitti3d = kitti_measures(gt_frames, det_frames, classes)
+    if nus_det and len(nus_det) == frames:
+        row.nuscenes = nuscenes_summary(nuscenes_ap(nus_gt, nus_det, classes))
     cam_rows = [
         _row(cameras[c].compute_result(), name, model.path, layers, trim, c, frames_per_camera[c], points_per_camera[c])
         for c in sorted(cameras)
@@ -343,6 +356,53 @@ def kitti_summary(res: Any) -> dict[str, Any]:
         "mean": {d: {"r40": res.mean(d, "R40"), "r11": res.mean(d, "R11")} for d in DIFFICULTIES},
         "min_overlap": dict(zip(res.classes, (float(v) for v in res.min_overlap))),
     }
+
+
+def nuscenes_summary(res: NuScenesDetResult) -> dict[str, Any]:
+    """A ``NuScenesDetResult`` as the JSON of an ``EvalRow``: AP by class and distance threshold (fractions),
+    each class's AP and the mAP, the true-positive errors by class and their means, the counts."""
+    return {
+        "ap": {c: {f"{t:g}": float(res.ap[i, j]) for j, t in enumerate(res.dist_ths)} for i, c in enumerate(res.classes)},
+        "class_ap": {c: float(res.class_ap[i]) for i, c in enumerate(res.classes)},
+        "mAP": res.mAP,
+        "errors": {c: {e: float(res.errors[i, k]) for k, e in enumerate(TP_ERRORS)} for i, c in enumerate(res.classes)},
+        "mean_errors": {e: res.mean_error(e) for e in TP_ERRORS},
+        "num_gt": {c: int(res.num_gt[i]) for i, c in enumerate(res.classes)},
+        "ignored": {c: int(res.ignored[i]) for i, c in enumerate(res.classes)},
+    }
+
+
+def nuscenes_table(rows: Sequence[EvalRow], classes: Sequence[str]) -> Table:
+    """nuScenes' detection measure of the rows that have it: AP (%) per class and mAP, mATE (m), mASE, mAOE (rad)."""
+    ths = ", ".join(f"{t:g}" for t in DIST_THS)
+    table = Table(title=f"nuScenes detection AP of the boxes (%; centre distance {ths} m) and true-positive errors")
+    table.add_column("layers", justify="right")
+    table.add_column("detector")
+    for c in (*classes, "mAP", "mATE", "mASE", "mAOE"):
+        table.add_column(c, justify="right")
+    for r in rows:
+        k = r.nuscenes
+        if k is None:
+            continue
+        errs = [("-" if v != v else f"{v:.3f}") for v in (k["mean_errors"][e] for e in TP_ERRORS)]
+        table.add_row("all" if r.layers is None else str(r.layers), r.model, *(_pct(k["class_ap"][c]) for c in classes),
+                      _pct(k["mAP"]), *errs)  # fmt: skip
+    return table
+
+
+def _nuscenes_csv_text(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["detector", "layers", "class", *(f"AP_{t:g}m" for t in DIST_THS), "AP", *TP_ERRORS, "num_gt", "checkpoint"])
+    for r in rows:
+        k = r.nuscenes
+        if k is None:
+            continue
+        for c in classes:
+            aps = [f"{k['ap'][c][f'{t:g}']:.6f}" for t in DIST_THS]
+            errs = [f"{k['errors'][c][e]:.6f}" for e in TP_ERRORS]
+            w.writerow([r.model, "" if r.layers is None else r.layers, c, *aps, f"{k['class_ap'][c]:.6f}", *errs, k["num_gt"][c], r.checkpoint])
+    return buf.getvalue()
 
 
 #: EvalRow fields of KITTI's measures, their names in titles and their files (eval_<stem>.csv / .png).
@@ -518,6 +578,9 @@ def run(cfg: DictConfig) -> EvalReport:
         kitti_rows = [r for r in report.rows if getattr(r, key) is not None]
         for interp in ("r40", "r11") if kitti_rows else ():
             console.print(kitti_table(kitti_rows, classes, interp, key))
+    nus_rows = [r for r in report.rows if r.nuscenes is not None]
+    if nus_rows:
+        console.print(nuscenes_table(nus_rows, classes))
     if report.camera_rows:
         for n in layers:
             sub = [r for r in report.camera_rows if r.layers == n]
@@ -542,6 +605,17 @@ def run(cfg: DictConfig) -> EvalReport:
         if kfig:
             ap_by_layers(kfig, [*classes, "mAP"], out / f"eval_{stem}.png", title=f"KITTI {what} AP|R40, moderate, rotated boxes",
                          xlabel="laser layers at test time")
+    if nus_rows:
+        write_text_atomic(out / "eval_nuscenes.csv", _nuscenes_csv_text(nus_rows, classes))
+        nfig = {r.model: {c: {} for c in (*classes, "mAP")} for r in nus_rows if r.layers is not None}
+        for r in nus_rows:
+            if r.layers is not None:
+                for c in classes:
+                    nfig[r.model][c][r.layers] = r.nuscenes["class_ap"][c]
+                nfig[r.model]["mAP"][r.layers] = r.nuscenes["mAP"]
+        if nfig:
+            ap_by_layers(nfig, [*classes, "mAP"], out / "eval_nuscenes.png", title="nuScenes detection AP of the boxes (centre distance)",
+                         xlabel="laser layers at test time")  # fmt: skip
     fig = figure_data(report.rows, classes)
     if fig:
         xlabel = "laser layers at test time" + (" (points kept as a share of the layers)" if e.trim == "uniform" else "")
