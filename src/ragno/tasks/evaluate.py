@@ -401,7 +401,8 @@ def _nuscenes_csv_text(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
         for c in classes:
             aps = [f"{k['ap'][c][f'{t:g}']:.6f}" for t in DIST_THS]
             errs = [f"{k['errors'][c][e]:.6f}" for e in TP_ERRORS]
-            w.writerow([r.model, "" if r.layers is None else r.layers, c, *aps, f"{k['class_ap'][c]:.6f}", *errs, k["num_gt"][c], r.checkpoint])
+            layers = "" if r.layers is None else r.layers
+            w.writerow([r.model, layers, c, *aps, f"{k['class_ap'][c]:.6f}", *errs, k["num_gt"][c], r.checkpoint])
     return buf.getvalue()
 
 
