@@ -701,3 +701,23 @@ def test_overlap_ties_go_to_the_first_detection():
         result = evaluate(gts, [dets], classes=("Car",))
         assert result.ap("Car", "moderate") == pytest.approx(expected, abs=1e-15)
         assert ref_ap(gts, [dets], "Car", 1, 0.7)[0] == pytest.approx(expected, abs=1e-15)
+
+
+@pytest.mark.parametrize("n", [1, 2, 10, 40, 41])
+def test_perfect_detections_of_few_ground_truths_cap_r40_at_n_minus_1_over_40(n):
+    """The devkit's quantisation, which `ragno eval`'s note states: one score threshold per true positive's
+    recall step, point 0 left out of R40: N <= 40 valid ground truths allow at most (N - 1) / 40."""
+    gts = [[o] for fr in cars(15, 3) for o in fr][:n]
+    dets = [[as_det(fr[0], 0.5 + 0.001 * k)] for k, fr in enumerate(gts)]
+    result = evaluate(gts, dets, classes=("Car",))
+    assert result.ap("Car", "moderate") == pytest.approx(min(n - 1, 40) / 40, abs=1e-12)
+
+
+def test_eval_names_the_kitti_classes_too_small_for_ap_r40():
+    from ragno.tasks.evaluate import EvalRow, few_ground_truths
+
+    num = {"Car": {"easy": 0, "moderate": 12, "hard": 41}, "Pedestrian": {"easy": 1, "moderate": 1, "hard": 1}}
+    row = EvalRow("m", "c", 64, "layers", "all", {}, 0.0, {}, 0, 1, kitti={"num_gt": num})
+    note = few_ground_truths([row], ("Car", "Pedestrian"))
+    assert "Car moderate N = 12, at most 27.5 %" in note and "Car hard" not in note and "Car easy" not in note
+    assert note.count("Pedestrian") == 3 and "at most 0.0 %" in note

@@ -158,3 +158,4 @@ def test_random_frames_equal_the_devkits_algorithm(seed):
     ap, err = reference(gt, det, CLASSES)
     np.testing.assert_allclose(res.ap.numpy(), ap, atol=1e-9)
     np.testing.assert_allclose(res.errors.numpy(), err, atol=1e-9)
+

@@ -430,6 +430,17 @@ def kitti_table(rows: Sequence[EvalRow], classes: Sequence[str], interpolation: 
     return table
 
 
+def few_ground_truths(rows: Sequence[EvalRow], classes: Sequence[str]) -> str:
+    """The classes and difficulties of KITTI's measure with 1-40 valid ground truths, and the highest AP|R40
+    each allows (the devkit's quantisation: on small sets KITTI's AP is low whatever the boxes)."""
+    if not rows:
+        return ""
+    num = rows[0].kitti["num_gt"]
+    parts = [f"{c} {d} N = {num[c][d]}, at most {100 * (num[c][d] - 1) / 40:.1f} %"
+             for c in classes for d in DIFFICULTIES if 0 < num[c][d] <= 40]  # fmt: skip
+    return "; ".join(parts)
+
+
 def _kitti_csv_text(rows: Sequence[EvalRow], classes: Sequence[str], key: str = "kitti") -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -579,6 +590,10 @@ def run(cfg: DictConfig) -> EvalReport:
         kitti_rows = [r for r in report.rows if getattr(r, key) is not None]
         for interp in ("r40", "r11") if kitti_rows else ():
             console.print(kitti_table(kitti_rows, classes, interp, key))
+    few = few_ground_truths([r for r in report.rows if r.kitti is not None], classes)
+    if few:
+        console.print(f"note: KITTI's AP|R40 cannot exceed (N - 1) / 40 with N valid ground truths (one score threshold per "
+                      f"true positive, point 0 left out): {few}")  # fmt: skip
     nus_rows = [r for r in report.rows if r.nuscenes is not None]
     if nus_rows:
         console.print(nuscenes_table(nus_rows, classes))
