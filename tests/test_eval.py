@@ -190,6 +190,14 @@ def test_eval_of_a_missing_checkpoint_says_so(tmp_path: Path, capsys: pytest.Cap
     assert "no such file or directory" in capsys.readouterr().err
 
 
+def test_eval_stage_is_checked(tmp_path: Path, tiny_checkpoint: Path, capsys: pytest.CaptureFixture) -> None:
+    rc = main(["eval", f"ckpt={tiny_checkpoint}", "eval.stage=rpn", f"hydra.run.dir={tmp_path / 'e'}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "eval.stage=rpn" in err and "has no second stage" in err
+    rc = main(["eval", f"ckpt={tiny_checkpoint}", "eval.stage=first", f"hydra.run.dir={tmp_path / 'f'}"])
+    assert rc == 2 and "eval.stage must be final or rpn" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_eval_on_real_nuscenes_per_camera(nuscenes_root: Path, tiny_checkpoint: Path, tmp_path: Path) -> None:
     out = tmp_path / "eval"

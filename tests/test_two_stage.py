@@ -14,6 +14,7 @@ from conftest import tiny_data_overrides
 
 from ragno.compose.module import RPNModule, model_components
 from ragno.data.grid import BEVGrid
+from ragno.models.decode import decode
 from ragno.models.losses import RPNLoss
 from ragno.models.refine import PointRefiner
 from ragno.models.rpn import build_rpn
@@ -86,6 +87,15 @@ def test_joint_training_lowers_both_losses_and_decodes_boxes():
         assert torch.equal(p.center, p.box[:, :2])
         assert torch.equal(p.box, q.box)  # evaluation is deterministic
         assert bool((p.box[:, 6].abs() <= math.pi + 1e-6).all())
+    first = module.propose(out, top_k=5, stage="rpn")  # the first stage's squares, as the RPN alone decodes them
+    assert all(p.box is None and len(p) <= 5 for p in first)
+    with torch.no_grad():
+        rpn_alone = module.model.rpn.heads(module.model.rpn.pyramid(batch))
+    alone = decode(rpn_alone.heatmap, rpn_alone.regression, GRID, top_k=5)
+    for p, q in zip(first, alone):
+        assert torch.allclose(p.center, q.center) and torch.allclose(p.score, q.score) and torch.equal(p.label, q.label)
+    with pytest.raises(ValueError, match="stage"):
+        module.propose(out, stage="second")
 
 
 def test_two_stage_needs_an_rpn_with_a_pyramid():
@@ -114,6 +124,11 @@ def test_ragno_train_refine_points_then_eval(tiny_synthetic_root: Path, tmp_path
     assert row["kitti"] is not None and row["kitti3d"] is not None  # KITTI's BEV and 3D AP of the refined boxes
     assert row["kitti3d"]["num_gt"] == row["kitti"]["num_gt"] and row["kitti"]["num_gt"]["Car"]["moderate"] > 0
     assert (out / "eval_kitti3d.csv").is_file() and (out / "eval_kitti.csv").is_file()
+    # eval.stage=rpn: the same checkpoint's first-stage squares (no boxes: no KITTI measure)
+    first = tmp_path / "eval_rpn"
+    assert main(["eval", f"ckpt={run}", *data, "eval.layers=null", "eval.topk=50", "eval.stage=rpn", f"hydra.run.dir={first}"]) == 0
+    rpn_row = json.loads((first / "eval.json").read_text())["rows"][0]
+    assert rpn_row["kitti3d"] is None and rpn_row["num_gt"] == row["num_gt"]
     # predict writes the refined boxes as full KITTI label lines; scoring them with results= gives the same
     pred = tmp_path / "predict"
     assert main(["predict", f"ckpt={run}", *data, "top_k=50", f"hydra.run.dir={pred}"]) == 0

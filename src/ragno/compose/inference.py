@@ -293,6 +293,7 @@ def iter_proposals(
     top_k: int | None = None,
     precision: str = "32",
     times: CallTimes | None = None,
+    stage: str = "final",
 ) -> Iterator[tuple[list[ProcessedSample], Batch, list[Proposals]]]:
     """Run the network over ``(items, Batch)`` pairs and decode each sample's proposals (on the CPU).
 
@@ -301,6 +302,7 @@ def iter_proposals(
     Args:
         top_k: proposals per sample (None: the checkpoint's training ``top_k``).
         times: each batch's network seconds are added to it (the compile-time report of ``compile=true``).
+        stage: "final" (the network's output) or "rpn" (a two-stage network's first-stage proposals).
     """
     module = model.module
     device = next(module.parameters()).device
@@ -314,6 +316,6 @@ def iter_proposals(
             if device.type == "cuda":
                 torch.cuda.synchronize(device)
             times.add(time.perf_counter() - start)
-        props = module.propose(out, top_k=k)
+        props = module.propose(out, top_k=k, stage=stage)
         props = [p.to("cpu") for p in props]
         yield items, batch, props

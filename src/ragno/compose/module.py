@@ -189,13 +189,21 @@ class RPNModule(L.LightningModule):
             self.val_metric.update(props, boxes_on_grid(batch.boxes, self.grid), batch.dontcare, batch.lidar_to_image)
 
 
-    def propose(self, out: Any, top_k: int | None = None) -> list[Proposals]:
+    def propose(self, out: Any, top_k: int | None = None, stage: str = "final") -> list[Proposals]:
         """Proposals per sample from the network's raw output (``top_k``: None = the module's).
 
-        A network with its own ``decode(out, grid, top_k=...)`` (an anchor-based one) decodes
-        itself; otherwise ``out`` is an ``RPNOutput`` (class heatmaps + (dx, dy, s) maps).
+        A network with its own ``decode(out, grid, top_k=...)`` (an anchor-based one, or a second
+        stage) decodes itself; otherwise ``out`` is an ``RPNOutput`` (class heatmaps + (dx, dy, s) maps).
+        ``stage="rpn"``: a two-stage network's first-stage proposals (its RPN's squares, no boxes).
         """
         k = self.top_k if top_k is None else int(top_k)
+        if stage not in ("final", "rpn"):
+            raise ValueError(f"stage must be 'final' or 'rpn', got {stage!r}")
+        if stage == "rpn":
+            rpn = getattr(out, "rpn", None)
+            if rpn is None:
+                raise ValueError(f"stage='rpn' needs a network with a second stage (refine=...); this one is {type(self.model).__name__}")
+            return decode(rpn.heatmap.float(), rpn.regression.float(), self.grid, top_k=k)
         own = getattr(self.model, "decode", None)
         if callable(own):
             return own(out, self.grid, top_k=k)

@@ -43,6 +43,8 @@ eval:
   kitti: true        # results= and second-stage checkpoints (refine=) on KITTI-layout data: also the standard KITTI BEV
                      # and 3D AP on rotated boxes (IoU 0.7 Car, 0.5 Pedestrian / Cyclist; R40 and R11; easy / moderate /
                      # hard), ragno.evaluation.kitti_bev
+  stage: final       # final = the network's output | rpn = a second-stage checkpoint's first-stage proposals (its RPN's
+                     # squares, no boxes: what the stage starts from)
   nuscenes: true     # second-stage checkpoints on nuScenes data: also nuScenes' detection AP of the boxes (centre
                      # distance 0.5 / 1 / 2 / 4 m) and the errors mATE / mASE / mAOE, ragno.evaluation.nuscenes_det
 

@@ -50,6 +50,7 @@ from ragno.evaluation.metrics import BEVAveragePrecision
 from ragno.evaluation.nuscenes_det import DIST_THS, TP_ERRORS, FrameBoxes, NuScenesDetResult, nuscenes_ap
 from ragno.evaluation.results import FolderRead, detections_to_proposals, read_folder, result_folders
 from ragno.models.decode import Proposals
+from ragno.models.two_stage import TwoStage
 from ragno.runtime.console import wide_console
 from ragno.runtime.speed import CallTimes, channels_last_choice, flag, prepare_network
 from ragno.runtime.threads import apply_cpu_threads
@@ -217,7 +218,8 @@ def evaluate_model(
     nus = isinstance(reader, NuScenesReader) and flag(cfg.eval.get("nuscenes", True), "eval.nuscenes")
     nus_gt: list[FrameBoxes] = []
     nus_det: list[FrameBoxes] = []
-    for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision), times):
+    stage = str(cfg.eval.get("stage", "final"))
+    for items, batch, props in iter_proposals(model, batches, cfg.eval.topk, str(cfg.eval.precision), times, stage):
         if not all(it.sample.has_labels for it in items):
             missing = [it.sample.info.frame_id for it in items if not it.sample.has_labels]
             raise DataError(f"split={cfg.split} of data={cfg.data.name}: frame(s) {missing} have no labels")
@@ -536,6 +538,12 @@ def run(cfg: DictConfig) -> EvalReport:
             apply_cpu_threads(e.get("threads", "auto"), int(e.num_workers), "eval.threads")
         paths = find_checkpoints(cfg.ckpt, str(e.checkpoint))
         models = [load_model(p, device) for p in paths]
+    stage = str(e.get("stage", "final"))
+    if stage not in ("final", "rpn"):
+        raise ConfigError(f"eval.stage must be final or rpn, got {stage!r}")
+    for m in models if stage == "rpn" else []:
+        if not isinstance(m.module.model, TwoStage):
+            raise ConfigError(f"eval.stage=rpn scores a second-stage checkpoint's first stage; {m.path} has no second stage (refine=none)")
     compile_net = flag(e.get("compile", False), "eval.compile")
     if models:
         channels_last = channels_last_choice(e.get("channels_last", "auto"), "eval.channels_last", device.type)
