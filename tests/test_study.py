@@ -317,3 +317,43 @@ def test_report_only_runs_nothing_and_reports_what_is_done(tmp_path: Path, capsy
     text = (report / "README.md").read_text()
     assert "- (no evaluation yet)" in text
     assert "report only; 0 of " in capsys.readouterr().out
+
+
+def test_two_stage_study_plan_and_its_measures(tmp_path: Path) -> None:
+    """study=two_stage: PP_rot and four refined presets over three seeds; one evaluation step per run and seed
+    serves the three simulated measures (KITTI 3D, KITTI BEV, squares), the first stage and the real scene
+    their own."""
+    steps = plan(_cfg("study=two_stage", f"out={tmp_path}", f"study.scene={tmp_path / 'scene'}"))
+    train = {s.name: s for s in steps if s.kind == "train"}
+    assert len(train) == 5 * 3
+    assert "refine=points" in train["cam_few_ref/seed2"].args and "model=pp_rot" in train["pp_rot/seed0"].args
+    assert not any(a.startswith("refine=") for a in train["pp_rot/seed1"].args)
+    evals = {s.name for s in steps if s.kind == "eval"}
+    assert {n.split("/")[0] for n in evals} == {"kitti3d+kitti_bev+squares", "first_stage", "real_scene"}
+    assert "eval.stage=rpn" in next(s for s in steps if s.name == "first_stage/3d_few_ref/seed1").args
+    assert len(evals) == 5 * 3 + 4 * 3 + 5 * 3
+    with pytest.raises(ConfigError, match="study.evals.kitti3d.measure must be one of"):
+        plan(_cfg("study=two_stage", f"out={tmp_path}", "study.evals.kitti3d.measure=iou"))
+
+
+def test_measures_and_comparisons_across_evaluations() -> None:
+    from ragno.tasks.study import comparisons, measured
+
+    classes = ("Car", "Pedestrian")
+    k3d = {"ap": {"Car": {"moderate": {"r40": 0.5}}, "Pedestrian": {"moderate": {"r40": 0.25}}}, "mean": {"moderate": {"r40": 0.375}}}
+    row = {"model": "X", "layers": 8, "seed": 0, "ap": {"Car": 0.9, "Pedestrian": 0.8}, "mAP": 0.85, "kitti3d": k3d, "nuscenes": None}
+    assert measured(row, "paper", classes) is row
+    got = measured(row, "kitti3d", classes)
+    assert got["ap"] == {"Car": 0.5, "Pedestrian": 0.25} and got["mAP"] == 0.375 and row["ap"]["Car"] == 0.9
+    assert measured(row, "nuscenes", classes) is None  # a row without boxes is left out of that measure
+    nus = {"class_ap": {"Car": 0.3, "Pedestrian": 0.1}, "mAP": 0.2}
+    assert measured({**row, "nuscenes": nus}, "nuscenes", classes)["ap"] == {"Car": 0.3, "Pedestrian": 0.1}
+    # the same run in two evaluations: b_eval picks b's rows
+    squares = {"rows": [{**_row("X", 8, m, k), "run": "3d_all_ref"} for k, m in enumerate([0.6, 0.62, 0.61])]}
+    first = {"rows": [{**_row("X", 8, m, k), "run": "3d_all_ref"} for k, m in enumerate([0.5, 0.55, 0.52])]}
+    cfg = _cfg("study=two_stage")
+    found = [f for f in comparisons(cfg, {"squares": squares, "first_stage": first}) if f["finding"] == "boxes_keep_the_objects"]
+    assert len(found) == 1 and found[0]["verdict"] == "holds" and found[0]["layers"] == 8
+    assert found[0]["effects"]["3d_all_ref - 3d_all_ref"]["mean"] == pytest.approx((0.1 + 0.07 + 0.09) / 3)
+    with pytest.raises(ConfigError, match="study.compare.c.eval=nope"):
+        comparisons(_cfg("study=tiny", "+study.compare={c:{a:[x],b:[y],eval:nope,layers:[8]}}"), {})

@@ -202,6 +202,7 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
     groups: dict[tuple, tuple[list[str], list[str], dict]] = {}
     for name, ev in OmegaConf.to_container(cfg.study.evals, resolve=True).items():
         unknown = [r for r in ev["runs"] if r not in runs]
+        measure_of(cfg, name)
         if unknown:
             raise ConfigError(f"study.evals.{name}.runs names runs that study.runs does not define: {unknown}")
         key = (bool(ev.get("transfer")), tuple(map(str, ev.get("data") or [])), tuple(map(str, ev.get("overrides", []))))
@@ -209,6 +210,37 @@ def eval_groups(cfg: DictConfig) -> dict[str, tuple[list[str], dict]]:
         members.append(name)
         union += [r for r in ev["runs"] if r not in union]
     return {"+".join(m): (u, ev) for m, u, ev in groups.values()}
+
+
+#: An evaluation's ``measure`` (the ``ap`` and ``mAP`` of its rows): the paper's BEV AP of squares (default), KITTI's
+#: BEV or 3D AP|R40 at moderate difficulty on rotated boxes, or nuScenes' detection AP (``ragno eval``'s measures of
+#: a second stage's boxes); and how the report names it.
+MEASURES: dict[str, str] = {
+    "paper": "BEV AP at IoU 0.5 (%)",
+    "kitti": "KITTI BEV AP|R40, moderate (%; rotated boxes, IoU 0.7 Car, 0.5 Pedestrian and Cyclist)",
+    "kitti3d": "KITTI 3D AP|R40, moderate (%; rotated boxes, IoU 0.7 Car, 0.5 Pedestrian and Cyclist)",
+    "nuscenes": "nuScenes detection AP of the boxes (%; centre distance 0.5, 1, 2, 4 m)",
+}
+
+
+def measure_of(cfg: DictConfig, name: str) -> str:
+    """``study.evals.<name>.measure`` (default "paper"), checked."""
+    m = str(cfg.study.evals[name].get("measure", "paper"))
+    if m not in MEASURES:
+        raise ConfigError(f"study.evals.{name}.measure must be one of {sorted(MEASURES)}, got {m!r}")
+    return m
+
+
+def measured(row: dict, measure: str, classes: Sequence[str]) -> dict | None:
+    """``row`` with ``ap`` / ``mAP`` of ``measure`` (None when the row does not have it: a model without boxes)."""
+    if measure == "paper":
+        return row
+    m = row.get(measure)
+    if m is None:
+        return None
+    if measure == "nuscenes":
+        return {**row, "ap": {c: m["class_ap"][c] for c in classes}, "mAP": m["mAP"]}
+    return {**row, "ap": {c: m["ap"][c]["moderate"]["r40"] for c in classes}, "mAP": m["mean"]["moderate"]["r40"]}
 
 
 def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Path, DictConfig]) -> dict | None:
@@ -242,14 +274,16 @@ def eval_of(cfg: DictConfig, steps: Sequence[Step], name: str, configs: dict[Pat
     # Names from the runs' own overrides, not the seed; runs that no component choice tells apart (3d_all and
     # 3d_all_crop: label_crop) by the study's run name.
     names = dict(zip([r for r, _ in models], model_names([m for _, m in models], [r for r, _ in models])))
+    measure = measure_of(cfg, name)
     rows, camera_rows, head = [], [], None
     for (r, k), f in sorted(scored.items(), key=lambda kv: (runs.index(kv[0][0]), kv[0][1])):
         ev = json.loads(f.read_text())
         head = head or ev
         tag = {"run": r, "seed": k, "model": names.get(r, r)}
-        rows += [{**row, **tag} for row in ev["rows"]]
-        camera_rows += [{**row, **tag} for row in ev.get("camera_rows", [])]
-    return {**head, "rows": rows, "camera_rows": camera_rows, "seeds": seeds}
+        rows += [m for row in ev["rows"] if (m := measured({**row, **tag}, measure, ev["classes"])) is not None]
+        if measure == "paper":  # per camera: the paper's measure only
+            camera_rows += [{**row, **tag} for row in ev.get("camera_rows", [])]
+    return {**head, "rows": rows, "camera_rows": camera_rows, "seeds": seeds, "measure": measure}
 
 
 def aggregate(rows: Sequence[dict], classes: Sequence[str], by: str = "layers") -> list[dict]:
@@ -532,25 +566,40 @@ def comparisons(cfg: DictConfig, evals: dict[str, dict]) -> list[dict[str, Any]]
 
     Each entry: ``a`` and ``b`` (runs; or lists of runs, compared pairwise, e.g. one per family), ``layers``
     (test layer counts, null for unaltered clouds) and ``key`` ("mAP" or a class), ``text`` (what a
-    positive difference means). A run's rows are those of the evaluation that scores it.
+    positive difference means), ``eval`` (optional: the evaluation whose rows are compared, for runs that
+    several evaluations score, e.g. by different measures) and ``b_eval`` (``b``'s, if not ``eval``: the same
+    run in two evaluations). Without ``eval`` a run's rows are those of the evaluation that scores it.
     Returns entries as ``findings`` does ({"finding", "layers", "text", "verdict", "effects"}).
     """
-    rows_of: dict[str, list[dict]] = {}
-    for ev in evals.values():
-        for r in ev["rows"]:
-            rows_of.setdefault(r["run"], []).append(r)
+
+    def rows_by_run(chosen: Sequence[dict]) -> dict[str, list[dict]]:
+        out: dict[str, list[dict]] = {}
+        for ev in chosen:
+            for r in ev["rows"]:
+                out.setdefault(r["run"], []).append(r)
+        return out
+
+    every = rows_by_run(list(evals.values()))
     found = []
     node = cfg.study.get("compare")
     for name, c in (OmegaConf.to_container(node, resolve=True) if node is not None else {}).items():
+        for k in ("eval", "b_eval"):
+            if c.get(k) is not None and str(c[k]) not in cfg.study.evals:
+                raise ConfigError(f"study.compare.{name}.{k}={c[k]}: no evaluation of that name in study.evals")
+
+        def chosen(ev_name: Any) -> dict[str, list[dict]]:
+            return every if ev_name is None else rows_by_run([evals[str(ev_name)]] if str(ev_name) in evals else [])
+
+        rows_a, rows_b = chosen(c.get("eval")), chosen(c.get("b_eval", c.get("eval")))
         a_runs, b_runs = _values(c["a"]), _values(c["b"])
         key = str(c.get("key", "mAP"))
         for layers in _values(c.get("layers")):
             effects = {}
             for a, b in zip(a_runs, b_runs):
-                def by_seed(run: str) -> dict[int, float]:
+                def by_seed(run: str, rows_of: dict[str, list[dict]]) -> dict[int, float]:
                     return {r["seed"]: (r["mAP"] if key == "mAP" else r["ap"][key]) for r in rows_of.get(run, [])
                             if r["layers"] == layers}
-                d = _paired(by_seed(a), by_seed(b))
+                d = _paired(by_seed(a, rows_a), by_seed(b, rows_b))
                 if d:
                     effects[f"{a} - {b}"] = judge(d)
             if not effects:
@@ -719,7 +768,8 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
                                for r in ev["rows"]]
         title = s.evals[name].get("title", name)
         rows = aggregate(ev["rows"], ev["classes"])
-        parts += [f"## {title}", "", f"BEV AP at IoU 0.5 (%), {ev['data']} {ev['split']}, trim `{ev['trim']}`, mean ± std over "
+        what = MEASURES[ev["measure"]]
+        parts += [f"## {title}", "", f"{what}, {ev['data']} {ev['split']}, trim `{ev['trim']}`, mean ± std over "
                   f"the seeds {ev['seeds']}:", ""]
         parts += [markdown_table(rows, ev["classes"]), ""]
         if ev.get("camera_rows"):  # at the most layers scored (null = unaltered): n counts seeds, not layer counts
@@ -729,7 +779,8 @@ def write_report(cfg: DictConfig, steps: Sequence[Step], times: dict[str, Any], 
             parts += [f"Per camera{at}:", "", markdown_table(cams, ev["classes"], by="camera"), ""]
         fig, bands = figure_with_bands(rows, ev["classes"])
         if fig:
-            ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"BEV AP (IoU 0.5), {title}", bands=bands)
+            short = what.split(" (")[0]
+            ap_by_layers(fig, [*ev["classes"], "mAP"], report / f"{name}.png", title=f"{short}, {title}", bands=bands)
             parts += [f"![{title}]({name}.png)", ""]
     parts += real_section(cfg, steps)
     found = findings(evals) + comparisons(cfg, evals)
