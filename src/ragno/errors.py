@@ -8,7 +8,8 @@ a bug and keeps its traceback.
     RagnoError
     ├── ConfigError       a bad option, or components that do not go together
     ├── DataError         bad input data: a file that is missing, unreadable or malformed
-    └── CheckpointError   a checkpoint that cannot be read or does not fit the network
+    ├── CheckpointError   a checkpoint that cannot be read or does not fit the network
+    └── TrainingDiverged  a training step whose loss or gradients went wrong (exit status 3)
 
 Each is also a ``ValueError``, as ``DataError`` always was, so code that caught that keeps working.
 """
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 class RagnoError(ValueError):
     """The base of every error ragno raises on purpose: a one-line message naming the culprit."""
+
+    exit_status = 2
 
 
 class ConfigError(RagnoError):
@@ -32,4 +35,10 @@ class CheckpointError(RagnoError):
     """A checkpoint that is missing, damaged, or holds a network that the config cannot rebuild."""
 
 
-__all__ = ["RagnoError", "ConfigError", "DataError", "CheckpointError"]
+class TrainingDiverged(RagnoError):
+    """A training that diverged (``ragno.runtime.guard``): the step, the loss terms, the checkpoint to resume from."""
+
+    exit_status = 3
+
+
+__all__ = ["RagnoError", "ConfigError", "DataError", "CheckpointError", "TrainingDiverged"]

@@ -170,6 +170,8 @@ class RPNModule(L.LightningModule):
             terms.update({f"train/refine_{k}": getattr(second, k) for k in ("total", "box", "heading", "direction", "iou")})
         self.log_dict(terms, batch_size=batch.size, prog_bar=False)
         self.log("loss", loss.total, batch_size=batch.size, prog_bar=True, logger=False)
+        # this step's terms as numbers, for the divergence guard (ragno.runtime.guard)
+        self.last_loss_terms = {"loss" if k == "train/loss" else k.removeprefix("train/"): float(v.detach()) for k, v in terms.items()}
         return loss.total
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:

@@ -64,6 +64,10 @@ freeze: []            # components that do not train (their batch norms keep the
 ckpt_path: null       # resume from this checkpoint (same step, optimiser and scheduler state);
                       # `last`: this run dir's checkpoints/last.ckpt (with hydra.run.dir=<the run's dir>)
 checkpoint_every_n_steps: null  # also refresh checkpoints/last.ckpt every N steps (mid-epoch kills lose < N)
+# Divergence (ragno.runtime.guard): a step with a non-finite loss term or gradient (fp16's skipped steps aside),
+# or a loss above factor x the median of the last `window` steps (after `warmup` steps), stops the run before the
+# step is taken, naming the step, the terms and the last good checkpoint; exit status 3. guard=null: off.
+guard: {factor: 100.0, window: 50, warmup: 20}
 threads: auto         # CPU runs: torch intra-op threads; auto = the cores left by data.loader.num_workers
                       # (oversubscribed cores slow training many times over); null = PyTorch's default
 channels_last: auto   # the network's weights in channels-last memory format (its convolutions' outputs follow):

@@ -43,6 +43,7 @@ from ragno.data.build import build_datamodule
 from ragno.data.io import write_text_atomic
 from ragno.errors import CheckpointError, ConfigError
 from ragno.runtime.console import wide_console
+from ragno.runtime.guard import DivergenceGuard
 from ragno.runtime.speed import StepTimes, channels_last_choice, flag, prepare_network
 from ragno.runtime.threads import apply_cpu_threads
 
@@ -199,6 +200,13 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     if every:
         # Refreshes last.ckpt every N steps (save_top_k=0: no other file), so a mid-epoch kill loses < N steps.
         callbacks.append(ModelCheckpoint(dirpath=ckdir, save_top_k=0, save_last=True, every_n_train_steps=int(every)))
+    guard = cfg.get("guard")
+    if guard is not None and guard is not False:
+        try:
+            window, warmup = int(guard.get("window", 50)), int(guard.get("warmup", 20))
+            callbacks.insert(0, DivergenceGuard(ckdir, guard.get("factor", 100.0), window, warmup))
+        except (ValueError, TypeError, AttributeError) as e:
+            raise ConfigError(f"guard={guard}: {e} (guard: {{factor, window, warmup}} or null)") from None
     ema = ema_decay(cfg.get("ema"))
     if ema is not None:
         # Validation, last.ckpt / best.ckpt and the final weights are the average's (Lightning's callback; the
