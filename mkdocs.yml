@@ -44,6 +44,7 @@ nav:
       - Learning study, discussion: results/learning_discussion.md
       - Real data: results/real.md
       - Simulation to real: results/sim2real.md
+      - Second stage: results/two_stage.md
 
 markdown_extensions:
   - tables
