@@ -45,6 +45,25 @@ def test_gather_points_takes_the_points_inside_of_the_own_sample():
     assert empty[0].shape == (1, 8, 4) and not empty[1].any()
 
 
+def test_gather_points_counts_and_keeps_exactly_the_points_inside():
+    """Against brute force: points over +-80 m (negative coordinates too), three samples, overlapping squares."""
+    g = torch.Generator().manual_seed(0)
+    pts = torch.cat([(torch.rand(20000, 2, generator=g) - 0.5) * 160, torch.rand(20000, 2, generator=g)], 1)
+    smp = torch.randint(0, 3, (20000,), generator=g)
+    n = 30
+    r = RoIs((torch.rand(n, 2, generator=g) - 0.5) * 100, 0.5 + 6 * torch.rand(n, generator=g), torch.ones(n),
+             torch.zeros(n, dtype=torch.long), torch.randint(0, 3, (n,), generator=g))  # fmt: skip
+    half = r.side * 0.75
+    inside = ((pts[None, :, :2] - r.center[:, None]).abs() <= half[:, None, None]).all(-1) & (smp[None] == r.sample[:, None])
+    picked, valid, count = gather_points(pts, smp, r, half, num=8, generator=torch.Generator().manual_seed(1))
+    assert count.tolist() == inside.sum(1).tolist() and int(count.max()) > 8 and int(count.min()) < 8
+    assert valid.sum(1).tolist() == inside.sum(1).clamp(max=8).tolist()
+    for i in range(n):  # each RoI's picks are distinct points of its own inside set
+        mine = {tuple(p) for p in pts[inside[i]].tolist()}
+        got = [tuple(p) for p in picked[i][valid[i]].tolist()]
+        assert len(set(got)) == len(got) and set(got) <= mine
+
+
 def one_hot_output(refiner: PointRefiner, r: RoIs, center, size, yaw) -> RefineOutput:
     res, b, binres, direction = refiner.encode(r, center, size, yaw)
     nb = refiner.heading_bins

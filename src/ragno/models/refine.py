@@ -131,10 +131,30 @@ class RefineOutput:
     num_points: Tensor
 
 
+def _roi_cells(rois: RoIs, half: Tensor, cell: float) -> tuple[tuple[Tensor, Tensor, Tensor], Tensor]:
+    """The cells (sample, ix, iy) that each RoI square (half side ``half``) touches, and the RoI of each."""
+    span = int(torch.ceil(2 * half.max() / cell)) + 1  # cells per axis a square can touch
+    lo = torch.floor((rois.center - half[:, None]) / cell).long()  # [R, 2]
+    hi = torch.floor((rois.center + half[:, None]) / cell).long()
+    off = torch.arange(span, device=rois.center.device)
+    cx, cy = lo[:, 0, None] + off, lo[:, 1, None] + off  # [R, span]
+    ok = (cx <= hi[:, 0, None])[:, :, None] & (cy <= hi[:, 1, None])[:, None, :]  # [R, span, span]
+    shape = ok.shape
+    sample = rois.sample[:, None, None].expand(shape)[ok]
+    roi = torch.arange(len(rois), device=rois.center.device)[:, None, None].expand(shape)[ok]
+    return (sample, cx[:, :, None].expand(shape)[ok], cy[:, None, :].expand(shape)[ok]), roi
+
+
 def gather_points(
-    points: Tensor, point_sample: Tensor, rois: RoIs, half: Tensor, num: int, generator: torch.Generator | None = None
-) -> tuple[Tensor, Tensor, Tensor]:
+    points: Tensor, point_sample: Tensor, rois: RoIs, half: Tensor, num: int, generator: torch.Generator | None = None,
+    cell: float = 1.0,
+) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
     """The points of each RoI's sample inside its square of half side ``half``, ``num`` per RoI.
+
+    Sparse and vectorised: the (point, RoI) pairs whose ``cell``-metre BEV cell the square touches are
+    found through a dense table over the squares' cells (one lookup per point; the pairs follow the points
+    near the proposals, not the scan), tested exactly, and each RoI keeps ``num`` of its points in the order
+    of a random draw.
 
     Args:
         points (Tensor[P, 4]): every sample's points; point_sample (Tensor[P] long): their sample.
@@ -146,32 +166,41 @@ def gather_points(
         picked (Tensor[R, num, 4]), valid (Bool[R, num]), count (Tensor[R] long: points inside).
     """
     R, dev = len(rois), points.device
+    picked = points.new_zeros(R, num, points.shape[1])
+    valid = torch.zeros(R, num, dtype=torch.bool, device=dev)
     if points.shape[0] == 0 or R == 0:
-        none = torch.zeros(R, num, dtype=torch.bool, device=dev)
-        return points.new_zeros(R, num, points.shape[1]), none, torch.zeros(R, dtype=torch.long, device=dev)
-    order = torch.argsort(point_sample, stable=True)
-    pts, smp = points[order], point_sample[order]
-    num_samples = int(max(int(smp.max()), int(rois.sample.max()) if R else 0)) + 1
-    counts = torch.bincount(smp, minlength=num_samples)
-    start = counts.cumsum(0) - counts
-    width = int(counts.max())
-    slot = torch.arange(pts.shape[0], device=dev) - start[smp]
-    padded = pts.new_zeros(num_samples, width, pts.shape[1])
-    padded[smp, slot] = pts
-    real = torch.zeros(num_samples, width, dtype=torch.bool, device=dev)
-    real[smp, slot] = True
-    xy = padded[rois.sample, :, :2] - rois.center[:, None, :]  # [R, W, 2]
-    inside = real[rois.sample] & (xy.abs() <= half[:, None, None]).all(-1)
-    draw = torch.rand(R, width, device=dev) if generator is None else torch.rand(R, width, generator=generator).to(dev)
-    key = torch.where(inside, draw, -1.0)
-    k = min(num, width)
-    top, idx = key.topk(k, dim=1)
-    picked = padded[rois.sample[:, None], idx]
-    valid = top >= 0
-    if k < num:
-        picked = F.pad(picked, (0, 0, 0, num - k))
-        valid = F.pad(valid, (0, num - k))
-    return picked, valid, inside.sum(1)
+        return picked, valid, torch.zeros(R, dtype=torch.long, device=dev)
+    (cs, cx, cy), roi_of_cell = _roi_cells(rois, half, cell)
+    # a dense table over the cells' bounding box: for each cell, the range of its RoIs in the sorted list
+    x0, y0 = cx.min(), cy.min()
+    gx, gy = int(cx.max() - x0) + 1, int(cy.max() - y0) + 1
+    dense = (cs * gx + (cx - x0)) * gy + (cy - y0)
+    order = torch.argsort(dense)
+    roi_of_key = roi_of_cell[order]
+    per_cell = torch.bincount(dense, minlength=int(rois.sample.max() + 1) * gx * gy)
+    start = per_cell.cumsum(0) - per_cell
+    ij = torch.floor(points[:, :2] / cell).long()
+    ix, iy = ij[:, 0] - x0, ij[:, 1] - y0
+    near = (ix >= 0) & (ix < gx) & (iy >= 0) & (iy < gy) & (point_sample <= rois.sample.max())
+    candidates = near.nonzero().squeeze(1)
+    cell_of = (point_sample[candidates] * gx + ix[candidates]) * gy + iy[candidates]
+    left, n = start[cell_of], per_cell[cell_of]  # RoIs whose square touches each candidate point's cell
+    point = torch.repeat_interleave(candidates, n)
+    first = n.cumsum(0) - n
+    which = torch.repeat_interleave(torch.arange(len(candidates), device=dev), n)
+    roi = roi_of_key[left[which] + torch.arange(len(point), device=dev) - first[which]]
+    inside = ((points[point, :2] - rois.center[roi]).abs() <= half[roi, None]).all(1)
+    point, roi = point[inside], roi[inside]
+    count = torch.bincount(roi, minlength=R)
+    draw = torch.rand(len(roi), device=dev) if generator is None else torch.rand(len(roi), generator=generator).to(dev)
+    by_draw = torch.argsort(draw, descending=True)
+    by_roi = by_draw[torch.argsort(roi[by_draw], stable=True)]  # grouped by RoI, each group by decreasing draw
+    point, roi = point[by_roi], roi[by_roi]
+    rank = torch.arange(len(roi), device=dev) - (count.cumsum(0) - count)[roi]
+    take = rank < num
+    picked[roi[take], rank[take]] = points[point[take]]
+    valid[roi[take], rank[take]] = True
+    return picked, valid, count
 
 
 class PointRefiner(nn.Module):
