@@ -71,3 +71,55 @@ def test_divergence_names_the_last_good_checkpoint_and_resume_starts_from_it(tin
     # guard=null: the old behaviour (the run ends, whatever its loss)
     free = _train(tiny_synthetic_root, tmp_path / "free", "guard=null", "trainer.max_epochs=1")
     assert free.returncode == 0, free.stderr[-2000:]
+
+
+def _tiny_run(data_root: Path, run: Path, *extra: str) -> subprocess.CompletedProcess:
+    args = ["train", *tiny_data_overrides(data_root), "model=3d_all", "net.width=8", "trainer.max_epochs=1",
+            "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false", f"hydra.run.dir={run}", *extra]  # fmt: skip
+    return subprocess.run([sys.executable, "-m", "ragno.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("damage", ["truncated", "not a checkpoint"])
+def test_a_damaged_last_checkpoint_is_named_with_the_newest_intact_one(tiny_synthetic_root: Path, tmp_path: Path, damage):
+    run = tmp_path / "run"
+    assert _tiny_run(tiny_synthetic_root, run).returncode == 0
+    last, best = run / "checkpoints" / "last.ckpt", run / "checkpoints" / "best.ckpt"
+    step = torch.load(best, map_location="cpu", weights_only=False)["global_step"]
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2] if damage == "truncated" else b"this is not a checkpoint\n" * 10)
+    done = _tiny_run(tiny_synthetic_root, run, "ckpt_path=last")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    (line,) = [ln for ln in done.stderr.splitlines() if ln.startswith("error:")]
+    assert f"ckpt_path=last ({last}): {last} is not a readable checkpoint" in line
+    assert f"the newest intact one beside it is {best} (step {step}): resume from it with ckpt_path={best}" in line
+    # the suggested override resumes (the same recipe: a longer one-cycle schedule is a new run, init=)
+    again = _tiny_run(tiny_synthetic_root, run, f"ckpt_path={best}")
+    assert again.returncode == 0, again.stderr[-2000:]
+
+
+def test_checkpoint_damage_is_told_from_the_archive():
+    import io
+    import zipfile
+
+    from ragno.tasks.train import damage
+
+    buf = io.BytesIO()
+    torch.save({"a": torch.ones(3)}, buf)
+    good = buf.getvalue()
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "x.ckpt"
+        p.write_bytes(good)
+        assert damage(p) is None
+        p.write_bytes(good[:-100])
+        assert damage(p).startswith("not a readable checkpoint")
+        with zipfile.ZipFile(p, "w") as z:  # a zip, but not torch's
+            z.writestr("readme.txt", "hello")
+        assert damage(p) == "not a torch checkpoint (no data.pkl in the archive)"
+        flipped = bytearray(good)
+        at = good.find(b"PK\x03\x04", 100) - 20  # inside a member's data, before the next header
+        flipped[at] ^= 0xFF
+        p.write_bytes(bytes(flipped))
+        assert damage(p) is not None

@@ -95,6 +95,7 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
         last = out / "checkpoints" / "last.ckpt"
         if not last.is_file():
             return None
+        check_intact(last, f"ckpt_path=last ({last})")
         if requeued:
             log.warning("submitit job with %s: continuing from it (a requeued job)", last)
         return str(last)
@@ -104,7 +105,42 @@ def resolve_ckpt_path(cfg: DictConfig, out: Path) -> str | None:
             f"ckpt_path={ckpt}: no such checkpoint file (use ckpt_path=last with hydra.run.dir=<run dir> "
             "to continue a run from its last checkpoint)"
         )
+    check_intact(path, f"ckpt_path={ckpt}")
     return str(path)
+
+
+def damage(path: Path) -> str | None:
+    """What is wrong with a checkpoint file, or None when it is intact: torch's zip format, every member
+    present and matching its CRC (a truncated or overwritten file fails; nothing is unpickled)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+            names = z.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        return f"not a readable checkpoint ({type(e).__name__}: truncated, or not a torch checkpoint)"
+    if bad is not None:
+        return f"damaged: member {bad} fails its CRC"
+    if not any(n.endswith("data.pkl") for n in names):
+        return "not a torch checkpoint (no data.pkl in the archive)"
+    return None
+
+
+def check_intact(path: Path, option: str) -> None:
+    """Stops with one line when the checkpoint to resume from is damaged, naming the newest intact one
+    beside it (its step) and the override that resumes from it."""
+    problem = damage(path)
+    if problem is None:
+        return
+    others = sorted((p for p in path.parent.glob("*.ckpt") if p != path), key=lambda p: p.stat().st_mtime, reverse=True)
+    intact = next((p for p in others if damage(p) is None), None)
+    if intact is None:
+        hint = "no intact checkpoint beside it: start again without ckpt_path, or from another run's weights with init="
+    else:
+        step = torch.load(intact, map_location="cpu", weights_only=False).get("global_step")
+        hint = f"the newest intact one beside it is {intact} (step {step}): resume from it with ckpt_path={intact}"
+    raise CheckpointError(f"{option}: {path} is {problem}; {hint}")
 
 
 def world_size(cfg: DictConfig) -> int:
