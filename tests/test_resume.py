@@ -188,3 +188,35 @@ def test_a_study_killed_during_a_training_and_rerun_reports_the_same_numbers(tmp
         return [line for line in text.splitlines() if line.startswith("| ") and "ragno " not in line and "| rpn |" not in line]
 
     assert tables(out) == tables(ref) and len(tables(ref)) > 5
+
+
+@pytest.mark.slow
+def test_sigterm_saves_at_the_next_step_and_the_same_command_resumes_exactly(reference, tiny_synthetic_root: Path, tmp_path: Path) -> None:
+    """SIGTERM (a scheduler's warning before it kills) in the second epoch: the run saves last.ckpt at the end
+    of the step in progress, says so in one line and exits with 143; the same command ends as the
+    uninterrupted run, weight for weight."""
+    run = tmp_path / "run"
+    cmd = command(tiny_synthetic_root, run, 0)
+    last = run / "checkpoints" / "last.ckpt"
+    err = tmp_path / "stderr.txt"
+    with err.open("wb") as f:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=f, start_new_session=True)
+    start = time.monotonic()
+    try:
+        while step_of(last) != STEPS_PER_EPOCH:  # the first epoch's checkpoint: the second epoch is starting
+            assert proc.poll() is None and time.monotonic() - start < 600, err.read_text()[-2000:]
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGTERM)
+        rc = proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = err.read_text()
+    assert rc == 143 and "Traceback" not in text, text[-3000:]
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("stopped:")]
+    step = step_of(last)
+    assert STEPS_PER_EPOCH < step < EPOCHS * STEPS_PER_EPOCH
+    assert line.startswith(f"stopped: SIGTERM at step {step} (epoch 1): saved {last}; the same command with ckpt_path=last")
+    assert not (run / "metrics.json").exists()
+    run_to_end(cmd)
+    assert_same_run(final(run), reference)

@@ -218,7 +218,7 @@ def run_hydra(config: str, task: Callable, args: Sequence[str], prog: str) -> in
             return objective(cfg, task(cfg))
         except RagnoError as e:
             # A bad option, bad data or a bad checkpoint stops at the boundary with its own message, not a stack trace.
-            print(f"error: {e}", file=sys.stderr)
+            print(f"{e.prefix}: {e}", file=sys.stderr)
             status["rc"] = e.exit_status
             record_failure(str(e))
             return None

@@ -9,7 +9,8 @@ a bug and keeps its traceback.
     ├── ConfigError       a bad option, or components that do not go together
     ├── DataError         bad input data: a file that is missing, unreadable or malformed
     ├── CheckpointError   a checkpoint that cannot be read or does not fit the network
-    └── TrainingDiverged  a training step whose loss or gradients went wrong (exit status 3)
+    ├── TrainingDiverged  a training step whose loss or gradients went wrong (exit status 3)
+    └── Stopped           a training stopped by SIGTERM after saving its checkpoint (``stopped: ...``, 143)
 
 Each is also a ``ValueError``, as ``DataError`` always was, so code that caught that keeps working.
 """
@@ -21,6 +22,7 @@ class RagnoError(ValueError):
     """The base of every error ragno raises on purpose: a one-line message naming the culprit."""
 
     exit_status = 2
+    prefix = "error"
 
 
 class ConfigError(RagnoError):
@@ -41,4 +43,11 @@ class TrainingDiverged(RagnoError):
     exit_status = 3
 
 
-__all__ = ["RagnoError", "ConfigError", "DataError", "CheckpointError", "TrainingDiverged"]
+class Stopped(RagnoError):
+    """A training stopped on request (SIGTERM, as a scheduler sends before it kills): where it saved, how to resume."""
+
+    exit_status = 143  # 128 + SIGTERM, as a process ended by the signal reports
+    prefix = "stopped"
+
+
+__all__ = ["RagnoError", "ConfigError", "DataError", "CheckpointError", "TrainingDiverged", "Stopped"]

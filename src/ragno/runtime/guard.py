@@ -30,6 +30,23 @@ import torch
 from ragno.errors import TrainingDiverged
 
 
+class SaveOnSigterm(L.Callback):
+    """On SIGTERM (Lightning's notifier sets ``trainer.received_sigterm``; a scheduler sends it before it
+    kills), saves ``last.ckpt`` at the end of the training step in progress, before Lightning stops the
+    fit (its ``SIGTERMException`` right after this hook): the same command with ``ckpt_path=last``
+    continues exactly from that step (the data module keeps the position in the epoch)."""
+
+    def __init__(self, checkpoints: Path) -> None:
+        self.checkpoints = Path(checkpoints)
+        self.saved: tuple[Path, int] | None = None
+
+    def on_train_batch_end(self, trainer: L.Trainer, *args: Any) -> None:
+        if getattr(trainer, "received_sigterm", False) and self.saved is None:
+            path = self.checkpoints / "last.ckpt"
+            trainer.save_checkpoint(path)
+            self.saved = (path, int(trainer.global_step))
+
+
 def newest_checkpoint(folder: Path) -> tuple[Path | None, int | None]:
     """The most recently written ``*.ckpt`` in ``folder`` and its global step (None when there is none)."""
     ckpts = sorted(folder.glob("*.ckpt"), key=lambda p: p.stat().st_mtime) if folder.is_dir() else []

@@ -34,16 +34,16 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import EMAWeightAveraging, LearningRateMonitor, ModelCheckpoint, RichProgressBar
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
-from lightning.pytorch.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
 from ragno.compose.build import build_module
 from ragno.data.build import build_datamodule
 from ragno.data.io import write_text_atomic
-from ragno.errors import CheckpointError, ConfigError
+from ragno.errors import CheckpointError, ConfigError, Stopped
 from ragno.runtime.console import wide_console
-from ragno.runtime.guard import DivergenceGuard
+from ragno.runtime.guard import DivergenceGuard, SaveOnSigterm, newest_checkpoint
 from ragno.runtime.speed import StepTimes, channels_last_choice, flag, prepare_network
 from ragno.runtime.threads import apply_cpu_threads
 
@@ -224,6 +224,7 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     callbacks = [
         *extra_callbacks,
         RecordProgress(),
+        SaveOnSigterm(ckdir),
         ModelCheckpoint(dirpath=ckdir, filename="best", monitor="val/mAP", mode="max"),
         # last.ckpt after every training epoch, whether it validated or not (Lightning's save_last only follows
         # a new best one, and a checkpoint without a monitor waits for a validation when
@@ -260,6 +261,19 @@ def make_trainer(cfg: DictConfig, out: Path, extra_callbacks: Sequence[L.Callbac
     except (ValueError, TypeError, ImportError, MisconfigurationException) as e:  # a value Lightning refuses
         given = " ".join(f"trainer.{k}={v}" for k, v in kwargs.items() if k in str(e).lower())
         raise ConfigError(f"trainer options{' ' + given if given else ''}: {str(e).splitlines()[0]}") from e
+
+
+def stop_message(sigterm: SaveOnSigterm, trainer: L.Trainer, out: Path) -> str:
+    """What a SIGTERM-stopped run says: where it saved (or, stopped outside a training step, the newest
+    checkpoint it has) and how to resume."""
+    if sigterm.saved is not None:
+        path, step = sigterm.saved
+        return (f"SIGTERM at step {step} (epoch {trainer.current_epoch}): saved {path}; the same command with "
+                f"ckpt_path=last hydra.run.dir={out} continues exactly from it")  # fmt: skip
+    ckpt, step = newest_checkpoint(out / "checkpoints")
+    where = f"the newest checkpoint is {ckpt} (step {step})" if ckpt is not None else "no checkpoint was written yet"
+    return (f"SIGTERM outside a training step (step {trainer.global_step}, e.g. during validation): nothing new saved; "
+            f"{where}; the same command with ckpt_path=last hydra.run.dir={out} continues from it")  # fmt: skip
 
 
 def ema_decay(value: Any) -> float | None:
@@ -316,8 +330,12 @@ def run(cfg: DictConfig, callbacks: Sequence[L.Callback] = ()) -> dict[str, floa
         source = init_weights(module.model, cfg.init)
         log.info("init=%s: the network starts from its weights (fresh optimiser, schedule and epochs)", source)
     prepare_network(module.model, channels_last=channels_last, compile=compile_net)
-    with relaunchable_argv():
-        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    sigterm = next(c for c in trainer.callbacks if isinstance(c, SaveOnSigterm))
+    try:
+        with relaunchable_argv():
+            trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    except SIGTERMException:
+        raise Stopped(stop_message(sigterm, trainer, out)) from None
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
     metrics.setdefault("epoch", float(trainer.current_epoch))
     metrics.setdefault("global_step", float(trainer.global_step))
