@@ -1,0 +1,5 @@
+- ckpt=/work/main/studies/real/runs/3d_few_sim/seed0/checkpoints/last.ckpt
+- data=nuscenes
+- data.root=/work/shared/data/nuscenes-0523
+- eval.layers=[32,16,8,4]
+- eval.topk=40

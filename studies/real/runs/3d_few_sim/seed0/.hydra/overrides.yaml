@@ -1,0 +1,10 @@
+- data=synthetic_nuscenes
+- data.frames=50
+- data.seed=0
+- data.root=/work/main/studies/real/data/synthetic
+- scale=cpu
+- trainer.check_val_every_n_epoch=4
+- model=3d_few
+- seed=0
+- ckpt_path=last
+- trainer.enable_progress_bar=false
