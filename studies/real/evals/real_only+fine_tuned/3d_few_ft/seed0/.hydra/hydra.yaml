@@ -1,0 +1,155 @@
+hydra:
+  run:
+    dir: /work/main/studies/real/evals/real_only+fine_tuned/3d_few_ft/seed0
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  launcher:
+    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+  sweeper:
+    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    max_batch_size: null
+    params: null
+  help:
+    app_name: ragno ${hydra.job.name}
+    header: '${hydra.help.app_name}: options are Hydra overrides (group=choice, key=value).'
+    footer: 'Hydra flags work too: --cfg job (print the composed config), --hydra-help,
+      -m (multirun).'
+    template: '${hydra.help.header}
+
+
+      == Config groups (group=choice) ==
+
+      $APP_CONFIG_GROUPS
+
+
+      == Config (override any key: key=value) ==
+
+      $CONFIG
+
+
+      ${hydra.help.footer}'
+  hydra_help:
+    template: 'Hydra (${hydra.runtime.version})
+
+      See https://hydra.cc for more info.
+
+
+      == Flags ==
+
+      $FLAGS_HELP
+
+
+      == Configuration groups ==
+
+      Compose your configuration from those groups (For example, append hydra/job_logging=disabled
+      to command line)
+
+
+      $HYDRA_CONFIG_GROUPS
+
+
+      Use ''--cfg hydra'' to Show the Hydra config.
+
+      '
+    hydra_help: ???
+  hydra_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][HYDRA] %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+    root:
+      level: INFO
+      handlers:
+      - console
+    loggers:
+      logging_example:
+        level: DEBUG
+    disable_existing_loggers: false
+  job_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][%(name)s][%(levelname)s] - %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+      file:
+        class: logging.FileHandler
+        formatter: simple
+        filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
+    root:
+      level: INFO
+      handlers:
+      - console
+      - file
+    disable_existing_loggers: false
+  env: {}
+  mode: RUN
+  searchpath: []
+  callbacks: {}
+  output_subdir: .hydra
+  overrides:
+    hydra:
+    - hydra.run.dir=/work/main/studies/real/evals/real_only+fine_tuned/3d_few_ft/seed0
+    - hydra.mode=RUN
+    task:
+    - ckpt=/work/main/studies/real/runs/3d_few_ft/seed0/checkpoints/last.ckpt
+    - data=nuscenes
+    - data.root=/work/shared/data/nuscenes-0523
+    - data.splits.train=[scene-0523:0-29]
+    - data.splits.val=[scene-0523:30-39]
+    - data.loader.num_workers=2
+    - eval.layers=[32,16,8,4]
+    - eval.topk=40
+  job:
+    name: eval
+    chdir: false
+    override_dirname: ckpt=/work/main/studies/real/runs/3d_few_ft/seed0/checkpoints/last.ckpt,data.loader.num_workers=2,data.root=/work/shared/data/nuscenes-0523,data.splits.train=[scene-0523:0-29],data.splits.val=[scene-0523:30-39],data=nuscenes,eval.layers=[32,16,8,4],eval.topk=40
+    id: ???
+    num: ???
+    config_name: eval
+    env_set: {}
+    env_copy: []
+    config:
+      override_dirname:
+        kv_sep: '='
+        item_sep: ','
+        exclude_keys: []
+  runtime:
+    version: 1.3.8
+    version_base: '1.3'
+    cwd: /work/main
+    config_sources:
+    - path: hydra.conf
+      schema: pkg
+      provider: hydra
+    - path: ragno.conf
+      schema: pkg
+      provider: main
+    - path: ragno_pointnet.conf
+      schema: pkg
+      provider: ragno-plugin-pointnet
+    - path: ''
+      schema: structured
+      provider: schema
+    output_dir: /work/main/studies/real/evals/real_only+fine_tuned/3d_few_ft/seed0
+    choices:
+      data: nuscenes
+      hydra/env: default
+      hydra/callbacks: null
+      hydra/job_logging: default
+      hydra/hydra_logging: default
+      hydra/hydra_help: default
+      hydra/help: ragno
+      hydra/sweeper: basic
+      hydra/launcher: basic
+      hydra/output: default
+  verbose: false

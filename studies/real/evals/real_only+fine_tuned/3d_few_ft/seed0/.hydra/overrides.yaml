@@ -1,0 +1,8 @@
+- ckpt=/work/main/studies/real/runs/3d_few_ft/seed0/checkpoints/last.ckpt
+- data=nuscenes
+- data.root=/work/shared/data/nuscenes-0523
+- data.splits.train=[scene-0523:0-29]
+- data.splits.val=[scene-0523:30-39]
+- data.loader.num_workers=2
+- eval.layers=[32,16,8,4]
+- eval.topk=40

@@ -1,0 +1,14 @@
+- data=nuscenes
+- data.root=/work/shared/data/nuscenes-0523
+- data.splits.train=[scene-0523:0-29]
+- data.splits.val=[scene-0523:30-39]
+- data.loader.num_workers=2
+- scale=cpu
+- trainer.check_val_every_n_epoch=4
+- trainer.max_epochs=24
+- model=3d_few
+- augment=global
+- sampling=gt
+- seed=0
+- ckpt_path=last
+- trainer.enable_progress_bar=false
